@@ -1,0 +1,42 @@
+# Two commands for users: `make demo` and `make test`. Both install first when needed.
+# `make install` is idempotent: it re-runs pip only when the dependency files change, and colcon
+# only when a package changes.
+
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+PIP := $(BIN)/python -m pip --disable-pip-version-check
+INSTALLED := $(VENV)/.installed
+BUILT := ros_ws/install/.built
+ROS_SOURCES := $(shell find ros_ws/src -type f -not -path '*/__pycache__/*' 2>/dev/null)
+
+# Keep DDS on this machine: loopback discovery, shared memory for large images.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export FASTRTPS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost_shm.xml
+export FASTDDS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost_shm.xml
+
+.PHONY: install demo test clean
+
+install: $(INSTALLED) $(BUILT)
+
+$(INSTALLED): constraints.txt pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q -c constraints.txt pip setuptools
+	$(PIP) install -q -c constraints.txt -e '.[dev]'
+	@touch $@
+
+$(BUILT): $(INSTALLED) $(ROS_SOURCES)
+	cd ros_ws && ../$(BIN)/colcon build --event-handlers console_cohesion- summary- status- >/dev/null 2>&1 \
+		|| { cat log/latest_build/*/stderr.log; exit 1; }
+	@touch $@
+
+demo: install
+	@echo "make demo: the end-to-end demo (bag -> node graph -> metrics) is not built yet; it lands with"
+	@echo "the node-graph issue. What runs today: 'make test', and '$(BIN)/egomocap calibration FILE'."
+	@exit 2
+
+test: install
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+clean:
+	rm -rf ros_ws/build ros_ws/install ros_ws/log

@@ -1,0 +1,1 @@
+"""Command-line tools of the egocentric motion-capture system (`egomocap ...`)."""

@@ -1,0 +1,70 @@
+"""`egomocap`: the system's command-line tools.
+
+Each subcommand exits non-zero with a one-line message naming the problem on bad input, never a
+bare traceback (CONTRACT.md).
+"""
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+
+class UsageError(Exception):
+    """Bad input from the user: printed as one line, exit status 2."""
+
+
+def _calibration(args):
+    from ego_msgs_py.fisheye import FisheyeCamera
+
+    cam = FisheyeCamera.from_file(args.file)
+    angles = np.radians([0.0, 30.0, 60.0, 90.0])
+    radii = cam.project(np.stack([np.sin(angles), np.zeros(4), np.cos(angles)], -1))[:, 0] - cam.cx
+    # Round trip over a grid covering the image circle, as the camera tests do.
+    u, v = np.meshgrid(np.arange(0.0, cam.width, 4.0), np.arange(0.0, cam.height, 4.0))
+    pixels = np.stack([u.ravel(), v.ravel()], -1)
+    pixels = pixels[cam.inside_circle(pixels)]
+    round_trip = np.linalg.norm(cam.project(cam.unproject(pixels, np.ones(len(pixels)))) - pixels, axis=-1)
+    summary = {
+        "file": str(args.file),
+        "name": cam.name,
+        "size": [cam.width, cam.height],
+        "center": [cam.cx, cam.cy],
+        "image_circle_radius_px": cam.image_circle_radius,
+        "field_of_view_deg": 2.0 * math.degrees(cam.max_angle),
+        "radius_px_at_0_30_60_90_deg": [round(float(r), 3) for r in radii],
+        "round_trip_max_px": float(round_trip.max()),
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return
+    for key, value in summary.items():
+        print(f"{key:30s} {value}")
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="egomocap", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    calibration = commands.add_parser(
+        "calibration", help="check an OCamCalib fisheye calibration and print its figures")
+    calibration.add_argument("file", help="OCamCalib JSON calibration file")
+    calibration.add_argument("--json", action="store_true", help="print the summary as JSON")
+    calibration.set_defaults(run=_calibration)
+    return parser
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    try:
+        args.run(args)
+    except (UsageError, ValueError, OSError) as err:
+        print(f"egomocap {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Local poses + heatmaps + camera odometry -> optimised global poses over 10-frame segments."""

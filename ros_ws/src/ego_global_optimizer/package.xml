@@ -1,0 +1,27 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypenamespace="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ego_global_optimizer</name>
+  <version>0.1.0</version>
+  <description>Spatio-temporal optimisation of egocentric poses with learned motion priors and camera odometry, to world-frame skeletons.</description>
+  <maintainer email="maintainers@egomocap.invalid">egomocap maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>ego_msgs_py</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <!-- torch (2.13.0, CPU) comes from pip with the project's constraints.txt: rosdep has no pinned key. -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

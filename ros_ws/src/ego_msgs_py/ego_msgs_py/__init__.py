@@ -1,0 +1,1 @@
+"""Shared vocabulary of the egocentric motion-capture graph: skeleton, fisheye camera, messages."""

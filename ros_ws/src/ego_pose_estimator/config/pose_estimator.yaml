@@ -1,0 +1,11 @@
+# Parameters of `ros2 run ego_pose_estimator node` (pass with --ros-args --params-file).
+ego_pose_estimator:
+  ros__parameters:
+    model: shipped            # "shipped" or a TorchScript/ONNX model file with its YAML
+    calibration: ""           # OCamCalib JSON of the fisheye camera (required)
+    input_topic: /ego/fisheye/image_raw
+    input_type: raw           # raw (sensor_msgs/Image) or compressed (sensor_msgs/CompressedImage)
+    reliable_input: true      # false to match a best-effort camera driver
+    device: cpu
+    threads: 2
+    qos_depth: 5

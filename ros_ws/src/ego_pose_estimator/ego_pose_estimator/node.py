@@ -1,0 +1,39 @@
+"""ROS 2 node of the pose estimator: declares its parameters, logs them and spins.
+
+The estimator network and its image subscription arrive with the estimator and node-graph
+issues; until then this node only shows its configuration.
+"""
+
+import rclpy
+from rclpy.node import Node
+
+from ego_msgs_py import topics
+from ego_msgs_py.node_support import declare_parameters, log_parameters, spin_until_shutdown
+
+# Mirrored in config/pose_estimator.yaml (a test keeps the two equal).
+DEFAULT_PARAMETERS = {
+    "model": "shipped",
+    "calibration": "",
+    "input_topic": topics.IMAGE_RAW,
+    "input_type": "raw",
+    "reliable_input": True,
+    "device": "cpu",
+    "threads": 2,
+    "qos_depth": topics.IMAGE_DEPTH,
+}
+
+
+class PoseEstimatorNode(Node):
+    def __init__(self):
+        super().__init__("ego_pose_estimator")
+        self.parameters = declare_parameters(self, DEFAULT_PARAMETERS)
+        log_parameters(self, self.parameters)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    spin_until_shutdown(PoseEstimatorNode())
+
+
+if __name__ == "__main__":
+    main()
