@@ -12,8 +12,7 @@ ROS_SOURCES := $(shell find ros_ws/src -type f -not -path '*/__pycache__/*' 2>/d
 
 # Keep DDS on this machine: loopback discovery, shared memory for large images.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export FASTRTPS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost_shm.xml
-export FASTDDS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost_shm.xml
+export FASTRTPS_DEFAULT_PROFILES_FILE := $(CURDIR)/egomocap/config/fastdds_localhost_shm.xml
 
 .PHONY: install demo test clean
 

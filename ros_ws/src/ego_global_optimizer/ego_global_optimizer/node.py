@@ -4,11 +4,12 @@ Segment buffering and the optimisation arrive with the optimisation and node-gra
 then this node only shows its configuration.
 """
 
-import rclpy
+import sys
+
 from rclpy.node import Node
 
 from ego_msgs_py import topics
-from ego_msgs_py.node_support import declare_parameters, log_parameters, spin_until_shutdown
+from ego_msgs_py.node_support import declare_parameters, log_parameters, run_node
 
 # Mirrored in config/global_optimizer.yaml (a test keeps the two equal).
 DEFAULT_PARAMETERS = {
@@ -35,9 +36,8 @@ class GlobalOptimizerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    spin_until_shutdown(GlobalOptimizerNode())
+    return run_node(GlobalOptimizerNode, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -147,11 +147,15 @@ class FisheyeCamera:
             raise CalibrationError(f"calibration file {source}: {err}") from None
 
     def _find_max_angle(self):
+        if abs(self._axis_offset) > 0.5:
+            raise CalibrationError(
+                f"field 'polynomialW2C' puts the optical axis {self._axis_offset:.3g} px off the centre "
+                "(expected about 0)")
+        if self._rho_alpha[1] <= 0:
+            raise CalibrationError("field 'polynomialW2C' does not increase away from the optical axis")
         angles = np.linspace(0.0, math.pi, 20001)
         radii = self._rho_numpy(angles)
         rising = np.diff(radii) > 0
-        if not rising[0]:
-            raise CalibrationError("field 'polynomialW2C' does not increase away from the optical axis")
         end = len(rising) if rising.all() else int(np.argmin(rising))  # first non-rising step
         reaches = np.nonzero(radii[: end + 1] >= self.image_circle_radius)[0]
         # The calibrated region is the image circle; the two polynomials disagree slightly at its
@@ -240,11 +244,16 @@ class FisheyeCamera:
         return self._torch_cache[key]
 
     def project_torch(self, points):
-        """Differentiable :meth:`project`: tensor (..., 3) -> (pixels (..., 2), valid mask (...))."""
+        """Differentiable :meth:`project`: tensor (..., 3) -> (pixels (..., 2), valid mask (...)).
+
+        Computed in float64 whatever the input dtype (the high-degree polynomial loses 0.1 px in
+        float32) and returned in the input's dtype; gradients flow through the casts.
+        """
         import torch
 
-        rho_alpha, _ = self._torch_coefficients(points)
-        x, y, z = points.unbind(-1)
+        p = points.to(torch.float64)
+        rho_alpha, _ = self._torch_coefficients(p)
+        x, y, z = p.unbind(-1)
         n = torch.sqrt(torch.clamp(x * x + y * y, min=_MIN_AXIS_DISTANCE ** 2))
         alpha = torch.atan2(n, z)
         clamped = torch.clamp(alpha, max=self.max_angle)
@@ -252,22 +261,26 @@ class FisheyeCamera:
         scale = rho / n
         uv = torch.stack([self.cx + x * scale, self.cy + y * scale], dim=-1)
         with torch.no_grad():
-            valid = (alpha <= self.max_angle) & ((points * points).sum(-1) > 0) & torch.isfinite(points).all(-1)
-        return uv, valid
+            valid = (alpha <= self.max_angle) & ((p * p).sum(-1) > 0) & torch.isfinite(p).all(-1)
+        return uv.to(points.dtype), valid
 
     def unproject_torch(self, uv, distance):
-        """Differentiable :meth:`unproject`: tensors (..., 2), (...) -> (points (..., 3), valid (...))."""
+        """Differentiable :meth:`unproject`: tensors (..., 2), (...) -> (points (..., 3), valid (...)).
+
+        Computed in float64 like :meth:`project_torch`, returned in the pixels' dtype.
+        """
         import torch
 
-        _, poly_c2w = self._torch_coefficients(uv)
-        x = uv[..., 0] - self.cx
-        y = uv[..., 1] - self.cy
+        q = uv.to(torch.float64)
+        _, poly_c2w = self._torch_coefficients(q)
+        x = q[..., 0] - self.cx
+        y = q[..., 1] - self.cy
         r = torch.sqrt(torch.clamp(x * x + y * y, min=_MIN_AXIS_DISTANCE ** 2))
         ray = torch.stack([x, y, -_polyval(r, poly_c2w)], dim=-1)
         points = ray / torch.linalg.vector_norm(ray, dim=-1, keepdim=True) * distance[..., None]
         with torch.no_grad():
             valid = (r <= self.image_circle_radius) & torch.isfinite(distance)
-        return points, valid
+        return points.to(uv.dtype), valid
 
     def __repr__(self):
         return (f"FisheyeCamera({self.name!r}, {self.width}x{self.height}, centre=({self.cx:.2f}, "

@@ -1,17 +1,29 @@
 """Helpers shared by the graph's nodes (rclpy only; the cores stay ROS-free)."""
 
+import sys
+
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
+
+
+class ParameterError(ValueError):
+    """A node parameter with a value the node cannot use."""
 
 
 def declare_parameters(node, defaults):
     """Declare every parameter of ``defaults`` (name -> default) and return name -> value.
 
-    The values come from ``--ros-args -p`` / ``--params-file`` where given; a value of the wrong
-    type is rejected by rclpy with an error naming the parameter.
+    The values come from ``--ros-args -p`` / ``--params-file`` where given; a value of another
+    type than the default's raises :class:`ParameterError` naming the parameter.
     """
     values = {}
     for name, default in defaults.items():
-        values[name] = node.declare_parameter(name, default).value
+        try:
+            values[name] = node.declare_parameter(name, default).value
+        except InvalidParameterTypeException as err:
+            raise ParameterError(
+                f"parameter '{name}' must be of type {type(default).__name__} "
+                f"(like its default {default!r}): {err}") from None
     return values
 
 
@@ -21,10 +33,21 @@ def log_parameters(node, values):
     node.get_logger().info("parameters:\n" + "\n".join(lines))
 
 
-def spin_until_shutdown(node):
-    """Spin ``node`` until Ctrl-C or an external shutdown, then clean up without a traceback."""
+def run_node(node_class, args=None):
+    """Start rclpy, build ``node_class()`` and spin it until Ctrl-C or an external shutdown.
+
+    Returns the process exit status: 0 after a clean shutdown, 2 when the node rejected its
+    parameters (a one-line message on stderr, no traceback).
+    """
     import rclpy
 
+    rclpy.init(args=args)
+    try:
+        node = node_class()
+    except ParameterError as err:
+        print(f"{node_class.__name__}: error: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -32,3 +55,4 @@ def spin_until_shutdown(node):
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+    return 0

@@ -4,11 +4,12 @@ The estimator network and its image subscription arrive with the estimator and n
 issues; until then this node only shows its configuration.
 """
 
-import rclpy
+import sys
+
 from rclpy.node import Node
 
 from ego_msgs_py import topics
-from ego_msgs_py.node_support import declare_parameters, log_parameters, spin_until_shutdown
+from ego_msgs_py.node_support import declare_parameters, log_parameters, run_node
 
 # Mirrored in config/pose_estimator.yaml (a test keeps the two equal).
 DEFAULT_PARAMETERS = {
@@ -31,9 +32,8 @@ class PoseEstimatorNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    spin_until_shutdown(PoseEstimatorNode())
+    return run_node(PoseEstimatorNode, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""Test harness: loopback-only DDS on a ROS_DOMAIN_ID of this run's own, and process cleanup.
+
+The environment is set at import, before any test imports rclpy, so this process and every child
+process it starts share it. The domain id is claimed with an exclusive lock held for the whole
+session, so two `make test` runs at once get different domains and never see each other.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from egomocap.ros_env import claim_domain_id, localhost_environment
+from shared_data import CALIBRATIONS, REPO
+
+DOMAIN = claim_domain_id()
+os.environ.update(localhost_environment(DOMAIN.domain_id))
+
+
+def pytest_report_header(config):
+    return f"ROS_DOMAIN_ID={DOMAIN.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST"
+
+
+def pytest_unconfigure(config):
+    DOMAIN.release()
+
+
+@pytest.fixture(params=sorted(CALIBRATIONS), ids=sorted(CALIBRATIONS))
+def calibration_path(request):
+    path = CALIBRATIONS[request.param]
+    if not path.exists():
+        pytest.fail(f"shared calibration {path} is missing (expected ../shared/data beside the repo)")
+    return path
+
+
+class ProcessGroup:
+    """Child processes of one test, each in its own session; all stopped at teardown."""
+
+    def __init__(self, log_dir):
+        self._log_dir = log_dir
+        self._procs = []
+
+    def start(self, argv, env=None, name=None):
+        name = name or Path(argv[0]).name
+        log = open(self._log_dir / f"{name}-{len(self._procs)}.log", "w+")
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env or os.environ.copy(),
+                                start_new_session=True, cwd=REPO)
+        proc.log = log
+        self._procs.append(proc)
+        return proc
+
+    def python(self, *args, env=None, name=None):
+        return self.start([sys.executable, *map(str, args)], env=env, name=name)
+
+    @staticmethod
+    def output(proc):
+        proc.log.flush()
+        proc.log.seek(0)
+        return proc.log.read()
+
+    def interrupt(self, proc, timeout=10):
+        """SIGINT (what Ctrl-C sends), then the exit status; SIGKILL after ``timeout``."""
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+        try:
+            return proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            raise
+
+    def stop_all(self):
+        killed = False
+        for proc in self._procs:
+            if proc.poll() is None:
+                try:
+                    self.interrupt(proc, timeout=5)
+                except (subprocess.TimeoutExpired, ProcessLookupError):
+                    killed = True
+            proc.log.close()
+        if killed:  # SIGKILLed Fast DDS participants leave their shared-memory files behind
+            subprocess.run([str(Path(sys.executable).parent / "fastdds"), "shm", "clean"],
+                           capture_output=True, check=False)
+
+
+@pytest.fixture
+def processes(tmp_path):
+    group = ProcessGroup(tmp_path)
+    yield group
+    group.stop_all()
