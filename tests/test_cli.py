@@ -1,0 +1,39 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from shared_data import CALIBRATIONS
+
+EGOMOCAP = str(Path(sys.executable).parent / "egomocap")
+
+
+def run(*args):
+    return subprocess.run([EGOMOCAP, *map(str, args)], capture_output=True, text=True, timeout=60)
+
+
+def test_calibration_summary(calibration_path):
+    result = run("calibration", calibration_path, "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["size"] == [1280, 1024]
+    assert summary["round_trip_max_px"] < 0.01
+    assert 190 < summary["field_of_view_deg"] < 230
+    if calibration_path == CALIBRATIONS["mo2cap2"]:
+        assert [round(r) for r in summary["radius_px_at_0_30_60_90_deg"]] == [0, 154, 310, 479]
+
+
+def test_bad_calibration_is_one_line_naming_the_field(tmp_path):
+    broken = json.loads(CALIBRATIONS["mo2cap2"].read_text())
+    del broken["polynomialW2C"]
+    (tmp_path / "broken.json").write_text(json.dumps(broken))
+    result = run("calibration", tmp_path / "broken.json")
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        f"egomocap calibration: error: calibration file {tmp_path / 'broken.json'}: field 'polynomialW2C' is missing"]
+
+
+def test_missing_calibration_file():
+    result = run("calibration", "/no/such/calibration.json")
+    assert result.returncode == 2
+    assert "cannot read (No such file or directory)" in result.stderr and "Traceback" not in result.stderr

@@ -1,0 +1,102 @@
+"""The two node executables, as colcon installs them (what `ros2 run` starts) and as pip does."""
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+
+from ego_global_optimizer.node import DEFAULT_PARAMETERS as OPTIMIZER_DEFAULTS
+from ego_pose_estimator.node import DEFAULT_PARAMETERS as ESTIMATOR_DEFAULTS
+from shared_data import REPO
+
+INSTALL = REPO / "ros_ws" / "install"
+VENV_BIN = Path(sys.executable).parent
+NODES = {
+    "ego_pose_estimator": ("ego-pose-estimator", "pose_estimator.yaml", ESTIMATOR_DEFAULTS),
+    "ego_global_optimizer": ("ego-global-optimizer", "global_optimizer.yaml", OPTIMIZER_DEFAULTS),
+}
+
+
+def colcon_node(package):
+    executable = INSTALL / package / "lib" / package / "node"
+    if not executable.exists():
+        pytest.fail(f"{executable} is missing: run `make install` (colcon build of ros_ws)")
+    return executable
+
+
+def ros2_run(processes, package, *ros_args):
+    """What `ros2 run <package> node` does on a full install: the sourced workspace, then exec."""
+    command = f"source {INSTALL / 'setup.bash'} && exec {colcon_node(package)} --ros-args {' '.join(ros_args)}"
+    return processes.start(["bash", "-c", command], name=package)
+
+
+def wait_for_output(processes, proc, text, timeout=20):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in processes.output(proc):
+            return
+        if proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    pytest.fail(f"{text!r} not in the node's output:\n{processes.output(proc)}")
+
+
+def node_names_on_the_graph(timeout=10, expected=()):
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        probe = rclpy.create_node("graph_probe", context=context)
+        deadline = time.monotonic() + timeout
+        names = []
+        while time.monotonic() < deadline:
+            names = probe.get_node_names()
+            if all(n in names for n in expected):
+                break
+            time.sleep(0.1)
+        probe.destroy_node()
+        return names
+    finally:
+        rclpy.shutdown(context=context)
+
+
+@pytest.mark.parametrize("package", sorted(NODES))
+def test_colcon_installed_node_starts_with_its_params_file_and_stops_on_ctrl_c(processes, package):
+    _, config, _ = NODES[package]
+    params = INSTALL / package / "share" / package / "config" / config
+    assert params.exists(), f"colcon did not install {params}"
+    proc = ros2_run(processes, package, "--params-file", str(params), "-p", "qos_depth:=7")
+    wait_for_output(processes, proc, "parameters:")
+    wait_for_output(processes, proc, "qos_depth")
+    assert "= 7" in processes.output(proc)
+    assert package in node_names_on_the_graph(expected=[package])
+    assert processes.interrupt(proc) == 0, processes.output(proc)
+    assert "Traceback" not in processes.output(proc)
+
+
+@pytest.mark.parametrize("package", sorted(NODES))
+def test_pip_installed_node_starts(processes, package):
+    console_script, _, _ = NODES[package]
+    proc = processes.start([str(VENV_BIN / console_script), "--ros-args", "-p", "calibration:=/x.json"])
+    wait_for_output(processes, proc, "'/x.json'")
+    assert processes.interrupt(proc) == 0
+
+
+@pytest.mark.parametrize("package", sorted(NODES))
+def test_parameter_of_the_wrong_type_is_one_clear_line(package):
+    console_script, _, _ = NODES[package]
+    result = subprocess.run([str(VENV_BIN / console_script), "--ros-args", "-p", "qos_depth:=deep"],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2
+    assert "parameter 'qos_depth' must be of type int (like its default" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("package", sorted(NODES))
+def test_config_file_holds_exactly_the_node_defaults(package):
+    _, config, defaults = NODES[package]
+    data = yaml.safe_load((REPO / "ros_ws" / "src" / package / "config" / config).read_text())
+    assert data == {package: {"ros__parameters": defaults}}
