@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from egomocap.ros_env import claim_domain_id, localhost_environment
-from shared_data import CALIBRATIONS, REPO
+from shared_data import CALIBRATIONS, REPO, SHARED_DATA
 
 DOMAIN = claim_domain_id()
 os.environ.update(localhost_environment(DOMAIN.domain_id))
@@ -24,16 +24,19 @@ def pytest_report_header(config):
     return f"ROS_DOMAIN_ID={DOMAIN.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST"
 
 
+def pytest_sessionstart(session):
+    if not SHARED_DATA.is_dir():
+        raise pytest.UsageError(
+            f"shared data not found at {SHARED_DATA}: clone beside ../shared or set EGOMOCAP_SHARED_DATA")
+
+
 def pytest_unconfigure(config):
     DOMAIN.release()
 
 
 @pytest.fixture(params=sorted(CALIBRATIONS), ids=sorted(CALIBRATIONS))
 def calibration_path(request):
-    path = CALIBRATIONS[request.param]
-    if not path.exists():
-        pytest.fail(f"shared calibration {path} is missing (expected ../shared/data beside the repo)")
-    return path
+    return CALIBRATIONS[request.param]
 
 
 class ProcessGroup:
