@@ -1,0 +1,83 @@
+"""The Mo2Cap2 network crop and heatmap grid, in fisheye pixel coordinates.
+
+The 1280x1024 fisheye image is cropped to its central 1024x1024 columns (128 px off each side),
+resized to 256x256 for the network, and the network's heatmaps are 64x64 over that crop.
+
+Pixel convention (as in :mod:`ego_msgs_py.fisheye`): continuous coordinates, integer values at
+pixel centres. A crop pixel (row r, column c) of a crop with ``scale`` fisheye pixels per crop
+pixel covers fisheye u in [x0 + scale*c - 0.5, x0 + scale*(c+1) - 0.5), so its centre is at
+u = x0 + scale*c + (scale - 1)/2, and likewise for v. For the 64x64 heatmaps (scale 16) a cell
+(i, j) is centred on fisheye pixel (128 + 16 j + 7.5, 16 i + 7.5).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CropGeometry:
+    """A square crop of ``crop_size`` fisheye pixels centred horizontally in the image."""
+
+    image_width: int = 1280
+    image_height: int = 1024
+    crop_size: int = 1024
+    input_size: int = 256
+    heatmap_size: int = 64
+
+    def __post_init__(self):
+        if self.crop_size > min(self.image_width, self.image_height):
+            raise ValueError(f"crop of {self.crop_size} px does not fit a {self.image_width}x{self.image_height} image")
+        for size in (self.input_size, self.heatmap_size):
+            if self.crop_size % size:
+                raise ValueError(f"crop of {self.crop_size} px is not a multiple of {size}")
+
+    @property
+    def origin(self):
+        """Fisheye (u, v) of the crop's top-left corner pixel centre."""
+        return np.array([(self.image_width - self.crop_size) // 2, (self.image_height - self.crop_size) // 2],
+                        dtype=np.float64)
+
+    def _scale(self, size):
+        return self.crop_size / size
+
+    def fisheye_to_grid(self, uv, size):
+        """Fisheye pixels (..., 2) -> continuous (x, y) on a ``size`` grid over the crop (centres integer)."""
+        scale = self._scale(size)
+        return (np.asarray(uv, dtype=np.float64) - self.origin - (scale - 1) / 2) / scale
+
+    def grid_to_fisheye(self, xy, size):
+        """Continuous (x, y) on a ``size`` grid (..., 2) -> fisheye pixels."""
+        scale = self._scale(size)
+        return np.asarray(xy, dtype=np.float64) * scale + self.origin + (scale - 1) / 2
+
+    def grid_centres(self, size):
+        """Fisheye (u, v) of every cell centre of a ``size`` grid: (size, size, 2), row-major."""
+        idx = np.arange(size, dtype=np.float64)
+        x, y = np.meshgrid(idx, idx)
+        return self.grid_to_fisheye(np.stack([x, y], -1), size)
+
+    def crop_image(self, image):
+        """The crop of a full fisheye image (H, W, ...) at full resolution (crop_size square)."""
+        x0, y0 = self.origin.astype(int)
+        if image.shape[0] != self.image_height or image.shape[1] != self.image_width:
+            raise ValueError(
+                f"image of {image.shape[1]}x{image.shape[0]} px does not match the crop geometry's "
+                f"{self.image_width}x{self.image_height}")
+        return image[y0:y0 + self.crop_size, x0:x0 + self.crop_size]
+
+    def gaussian_heatmaps(self, uv, sigma_cells=1.0, valid=None):
+        """Ground-truth heatmaps (J, S, S), S = heatmap_size: a Gaussian of ``sigma_cells`` around
+        each joint's fisheye pixel, peak 1 at the exact sub-cell position; all zeros for a joint
+        marked not ``valid`` (e.g. outside the image circle)."""
+        xy = self.fisheye_to_grid(uv, self.heatmap_size)
+        idx = np.arange(self.heatmap_size, dtype=np.float64)
+        dx = idx[None, None, :] - xy[:, 0, None, None]
+        dy = idx[None, :, None] - xy[:, 1, None, None]
+        maps = np.exp(-(dx * dx + dy * dy) / (2.0 * sigma_cells ** 2))
+        if valid is not None:
+            maps[~np.asarray(valid, dtype=bool)] = 0.0
+        return maps.astype(np.float32)
+
+
+MO2CAP2_CROP = CropGeometry()
