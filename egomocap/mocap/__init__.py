@@ -1,0 +1,1 @@
+"""Real mocap (BVH, ASF/AMC, AMP humanoid npy) -> 15-joint world-frame clips at 25 fps."""
