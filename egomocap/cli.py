@@ -11,6 +11,8 @@ import sys
 
 import numpy as np
 
+from egomocap.dataset import add_dataset_command
+
 
 class UsageError(Exception):
     """Bad input from the user: printed as one line, exit status 2."""
@@ -53,6 +55,8 @@ def build_parser():
     calibration.add_argument("file", help="OCamCalib JSON calibration file")
     calibration.add_argument("--json", action="store_true", help="print the summary as JSON")
     calibration.set_defaults(run=_calibration)
+
+    add_dataset_command(commands)
     return parser
 
 

@@ -1,0 +1,157 @@
+"""`egomocap dataset`: real mocap -> egocentric sequences at 25 fps, with a split and a manifest.
+
+Per clip, ``<clip>.npz`` holds ``local`` (T, 15, 3) camera-frame metres, ``global`` (T, 15, 3)
+world metres, ``cam_to_world`` (T, 4, 4), ``camera_from_head`` (4, 4), ``fps``, ``source``,
+``subject``, ``rig``, ``split``; ``slam/<clip>.tum`` is the simulated SLAM trajectory of the
+camera (tracked frames only) and ``manifest.json`` lists everything with the settings used.
+
+World frame per clip: z up, the floor at z = 0 (the lowest toe heights of the clip, less the
+toe joint's height above the sole), and the first frame's neck above the origin.
+
+Split: by subject, so that no performer of the val or test split is seen in training. The shared
+CMU data has few performers, so the assignment of those is fixed here (the most varied performer,
+CMU subject 02: walk, run, jump, punch, bend over, swordplay, wash, is the test set; subject 005,
+walk and dance, is val); any other subject goes to train, val or test by a stable hash of its id
+(80/10/10).
+"""
+
+import json
+import zlib
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ego_msgs_py.fisheye import FisheyeCamera
+from egomocap.headcam import HeadCamera, egocentric_views
+from egomocap.metrics import align
+from egomocap.slam_sim import SlamNoise, simulate_slam, write_tum
+
+FIXED_SPLITS = {"02": "test", "005": "val"}
+SPLITS = ("train", "val", "test")
+TOE_HEIGHT_M = 0.03  # the toe joint sits about this far above the sole
+FPS = 25.0
+
+
+def split_of(subject):
+    if subject in FIXED_SPLITS:
+        return FIXED_SPLITS[subject]
+    bucket = zlib.crc32(subject.encode()) % 10
+    return "test" if bucket == 0 else "val" if bucket == 1 else "train"
+
+
+def normalise_world(clip):
+    """Shift the clip so the floor is z = 0 and the first neck is above the origin (in place)."""
+    toes = clip.joints[:, [10, 14], 2]
+    floor = np.percentile(toes.min(axis=1), 1.0) - TOE_HEIGHT_M
+    shift = np.array([-clip.joints[0, 0, 0], -clip.joints[0, 0, 1], -floor])
+    clip.joints = clip.joints + shift
+    clip.head_position = clip.head_position + shift
+    return clip
+
+
+def slam_seed(clip_name, seed):
+    return zlib.crc32(f"{clip_name}:{seed}".encode())
+
+
+def slam_camera_error_mm(cam_to_world, slam, window=100):
+    """Camera position error of SLAM after the per-window similarity alignment of Global MPJPE."""
+    errors = []
+    for start in range(0, len(cam_to_world), window):
+        tracked = slam.tracked[start:start + window]
+        if tracked.sum() < 3:
+            continue
+        truth = cam_to_world[start:start + window, :3, 3][tracked]
+        estimate = slam.cam_to_world[start:start + window, :3, 3][tracked]
+        errors.append(np.linalg.norm(align(estimate, truth) - truth, axis=-1))
+    return 1000.0 * float(np.concatenate(errors).mean()) if errors else float("nan")
+
+
+def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, noise=SlamNoise(),
+                  seed=0, rig=None, map_file=None, progress=print):
+    """Convert every mocap file under ``mocap_paths``; returns the manifest (also written)."""
+    from egomocap.mocap.load import find_mocap_files, load_clip
+
+    out_dir = Path(out_dir)
+    files = find_mocap_files(mocap_paths)
+    if not files:
+        raise ValueError(f"no mocap files (.bvh, .amc, AMP .npy) under {', '.join(map(str, mocap_paths))}")
+    cam = FisheyeCamera.from_file(calibration) if calibration else None
+    (out_dir / "slam").mkdir(parents=True, exist_ok=True)
+
+    clips = []
+    for path in files:
+        clip = normalise_world(load_clip(path, rig=rig, map_file=map_file, fps=FPS))
+        local, cam_to_world = egocentric_views(clip, camera)
+        split = split_of(clip.subject)
+        np.savez_compressed(
+            out_dir / f"{clip.name}.npz", local=local.astype(np.float32), **{"global": clip.joints.astype(np.float32)},
+            cam_to_world=cam_to_world, camera_from_head=camera.camera_from_head(), fps=FPS,
+            source=str(path), subject=clip.subject, rig=clip.rig, split=split)
+        slam = simulate_slam(cam_to_world, FPS, noise, seed=slam_seed(clip.name, seed))
+        write_tum(out_dir / "slam" / f"{clip.name}.tum", slam.times, slam.cam_to_world)
+        entry = {
+            "clip": clip.name, "file": f"{clip.name}.npz", "slam": f"slam/{clip.name}.tum",
+            "source": str(path), "subject": clip.subject, "rig": clip.rig, "split": split,
+            "source_fps": clip.source_fps, "frames": clip.frames, "seconds": round(clip.duration, 3),
+            "slam_tracked_fraction": round(float(slam.tracked.mean()), 4),
+            "slam_camera_error_mm": round(slam_camera_error_mm(cam_to_world, slam), 2),
+        }
+        if cam is not None:
+            _, valid = cam.project(local, return_mask=True)
+            entry["joints_in_view_fraction"] = round(float(valid.mean()), 4)
+        clips.append(entry)
+        progress(f"{clip.name}: {clip.frames} frames ({split})")
+
+    manifest = {
+        "fps": FPS,
+        "camera": asdict(camera),
+        "calibration": str(calibration) if calibration else None,
+        "slam_noise": asdict(noise),
+        "seed": seed,
+        "splits": {s: sorted(c["clip"] for c in clips if c["split"] == s) for s in SPLITS},
+        "clips": clips,
+    }
+    (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    return manifest
+
+
+def summary_table(manifest):
+    """Markdown table: clips, frames and minutes per rig (one per source set here) and per split."""
+    rows = {}
+    for clip in manifest["clips"]:
+        for key in (f"rig: {clip['rig']}", f"split: {clip['split']}", "all"):
+            count = rows.setdefault(key, [0, 0])
+            count[0] += 1
+            count[1] += clip["frames"]
+    lines = ["| clips of | clips | frames (25 fps) | minutes |", "|---|---|---|---|"]
+    order = sorted(k for k in rows if k.startswith("rig"))
+    order += [f"split: {s}" for s in SPLITS if f"split: {s}" in rows] + ["all"]
+    for key in order:
+        clips, frames = rows[key]
+        lines.append(f"| {key} | {clips} | {frames} | {frames / FPS / 60:.2f} |")
+    return "\n".join(lines)
+
+
+def add_dataset_command(commands):
+    parser = commands.add_parser("dataset", help="real mocap -> egocentric sequences at 25 fps")
+    parser.add_argument("--mocap", nargs="+", required=True, help="BVH / ASF+AMC / AMP npy files or folders")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--rig", help="built-in joint map to use instead of detecting it")
+    parser.add_argument("--joint-map", help="YAML or JSON joint map for a rig without a built-in one")
+    parser.add_argument("--calibration", help="fisheye calibration: also report the joints inside the image circle")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated SLAM")
+    defaults = HeadCamera()
+    parser.add_argument("--camera-forward", type=float, default=defaults.forward_m, help="metres ahead of the skull base")
+    parser.add_argument("--camera-up", type=float, default=defaults.up_m, help="metres above the skull base")
+    parser.add_argument("--camera-pitch", type=float, default=defaults.pitch_deg, help="degrees down from the head's forward axis")
+    parser.add_argument("--slam-scale", type=float, default=SlamNoise().scale, help="monocular scale of the simulated SLAM")
+    parser.set_defaults(run=_run_dataset)
+
+
+def _run_dataset(args):
+    camera = HeadCamera(forward_m=args.camera_forward, up_m=args.camera_up, pitch_deg=args.camera_pitch)
+    manifest = build_dataset(args.mocap, args.out, camera=camera, calibration=args.calibration,
+                             noise=SlamNoise(scale=args.slam_scale), seed=args.seed, rig=args.rig,
+                             map_file=args.joint_map)
+    print(summary_table(manifest))
