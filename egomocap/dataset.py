@@ -9,10 +9,11 @@ World frame per clip: z up, the floor at z = 0 (the lowest toe heights of the cl
 toe joint's height above the sole), and the first frame's neck above the origin.
 
 Split: by subject, so that no performer of the val or test split is seen in training. The shared
-CMU data has few performers, so the assignment of those is fixed here (the most varied performer,
-CMU subject 02: walk, run, jump, punch, bend over, swordplay, wash, is the test set; subject 005,
-walk and dance, is val); any other subject goes to train, val or test by a stable hash of its id
-(80/10/10).
+data has few performers, so theirs are assigned here: the most varied one, CMU subject 02 (walk,
+run, jump, punch, bend over, swordplay, wash), is the test set; subject 005 (walk, ballet) and the
+Indian dance are val; subjects 01, 006, 007, the salsa couple and the AMP clips (retargeted from
+CMU subjects 01, 07, 08, 09, 49 and 55, none of them in val or test) are train. Any other subject
+goes to train, val or test by a stable hash of its id (80/10/10).
 """
 
 import json
@@ -27,7 +28,8 @@ from egomocap.headcam import HeadCamera, egocentric_views
 from egomocap.metrics import align
 from egomocap.slam_sim import SlamNoise, simulate_slam, write_tum
 
-FIXED_SPLITS = {"02": "test", "005": "val"}
+FIXED_SPLITS = {"02": "test", "005": "val", "indian": "val",
+                "01": "train", "006": "train", "007": "train", "salsa": "train", "amp": "train"}
 SPLITS = ("train", "val", "test")
 TOE_HEIGHT_M = 0.03  # the toe joint sits about this far above the sole
 FPS = 25.0

@@ -12,9 +12,16 @@ base of the skull; axes forward F, left L, up U):
   wearer's right side is on the image's right.
 
 The defaults were fitted to the mean egocentric pose of the released data (METHOD_FACTS.md, "What
-the real rig sees"): over the standing and walking frames of the shared CMU clips the neck lands
-about 0.29 m from the camera and ~53 deg off-axis toward the bottom of the image, and the feet near
-the optical axis (`tests/test_headcam.py` checks it).
+the real rig sees") over the walking clips of the train and val subjects of the shared CMU data
+(005_01, 006_01, 007_01-12 and the AMP walk; no test clip): a grid search over the offsets and the
+pitch for the best match of the mean pose, with the neck's distance (0.29 m) and off-axis angle
+(53 deg) weighted in. Result: the lens 0.20 m ahead of and 0.12 m above the skull base (a cap's
+brim in front of the forehead), its axis 80 deg down from the head's forward axis. On those walks
+the neck then lies 0.27 m from the camera, 55 deg off-axis toward the image bottom, the feet
+6-11 deg off-axis. The mean pose still differs from the release's by 0.15 m per joint on average:
+the release's mean includes sitting and bending poses (its hips and knees come forward), and the
+iClone performers walk with their heads pitched 30-40 deg down. `tests/test_headcam.py` checks
+these figures on the real clips.
 """
 
 from dataclasses import dataclass
@@ -26,10 +33,10 @@ from ego_msgs_py.transforms import apply_transform, invert_transform, make_trans
 
 @dataclass(frozen=True)
 class HeadCamera:
-    forward_m: float = 0.14
-    up_m: float = 0.08
+    forward_m: float = 0.20
+    up_m: float = 0.12
     right_m: float = 0.0
-    pitch_deg: float = 98.0
+    pitch_deg: float = 80.0
 
     def camera_from_head(self):
         """The head frame in camera coordinates (4, 4): constant for the rig."""
