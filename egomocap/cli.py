@@ -12,6 +12,7 @@ import sys
 import numpy as np
 
 from egomocap.dataset import add_dataset_command
+from egomocap.render.cli import add_render_command
 
 
 class UsageError(Exception):
@@ -57,6 +58,7 @@ def build_parser():
     calibration.set_defaults(run=_calibration)
 
     add_dataset_command(commands)
+    add_render_command(commands)
     return parser
 
 
