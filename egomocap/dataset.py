@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ego_msgs_py.fisheye import FisheyeCamera
+from ego_msgs_py.transforms import apply_transform
 from egomocap.headcam import HeadCamera, egocentric_views
 from egomocap.metrics import align
 from egomocap.slam_sim import SlamNoise, simulate_slam, write_tum
@@ -56,17 +57,24 @@ def slam_seed(clip_name, seed):
     return zlib.crc32(f"{clip_name}:{seed}".encode())
 
 
-def slam_camera_error_mm(cam_to_world, slam, window=100):
-    """Camera position error of SLAM after the per-window similarity alignment of Global MPJPE."""
-    errors = []
+def slam_errors_mm(local, global_joints, cam_to_world, slam, window=100):
+    """What SLAM alone costs: the camera position error, and the Global MPJPE of the true local
+    pose moved to world by the SLAM poses ("+SLAM" with a perfect estimator), each after the
+    similarity alignment per ``window`` frames of Global MPJPE; tracked frames only."""
+    camera_errors, joint_errors = [], []
     for start in range(0, len(cam_to_world), window):
         tracked = slam.tracked[start:start + window]
         if tracked.sum() < 3:
             continue
         truth = cam_to_world[start:start + window, :3, 3][tracked]
         estimate = slam.cam_to_world[start:start + window, :3, 3][tracked]
-        errors.append(np.linalg.norm(align(estimate, truth) - truth, axis=-1))
-    return 1000.0 * float(np.concatenate(errors).mean()) if errors else float("nan")
+        camera_errors.append(np.linalg.norm(align(estimate, truth) - truth, axis=-1))
+        moved = apply_transform(slam.cam_to_world[start:start + window][tracked], local[start:start + window][tracked])
+        target = global_joints[start:start + window][tracked]
+        joint_errors.append(np.linalg.norm(align(moved, target) - target, axis=-1).ravel())
+    if not camera_errors:
+        return float("nan"), float("nan")
+    return 1000.0 * float(np.concatenate(camera_errors).mean()), 1000.0 * float(np.concatenate(joint_errors).mean())
 
 
 def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, noise=SlamNoise(),
@@ -92,12 +100,14 @@ def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, n
             source=str(path), subject=clip.subject, rig=clip.rig, split=split)
         slam = simulate_slam(cam_to_world, FPS, noise, seed=slam_seed(clip.name, seed))
         write_tum(out_dir / "slam" / f"{clip.name}.tum", slam.times, slam.cam_to_world)
+        camera_error, global_error = slam_errors_mm(local, clip.joints, cam_to_world, slam)
         entry = {
             "clip": clip.name, "file": f"{clip.name}.npz", "slam": f"slam/{clip.name}.tum",
             "source": str(path), "subject": clip.subject, "rig": clip.rig, "split": split,
             "source_fps": clip.source_fps, "frames": clip.frames, "seconds": round(clip.duration, 3),
             "slam_tracked_fraction": round(float(slam.tracked.mean()), 4),
-            "slam_camera_error_mm": round(slam_camera_error_mm(cam_to_world, slam), 2),
+            "slam_camera_error_mm": round(camera_error, 2),
+            "slam_only_global_mpjpe_mm": round(global_error, 2),
         }
         if cam is not None:
             _, valid = cam.project(local, return_mask=True)

@@ -19,8 +19,10 @@ Defaults: a good monocular-inertial system on a walking person: ~1 cm/sqrt(s) po
 0.3 deg/sqrt(s) yaw drift (about 1-2 % of the distance walked over a 4 s / 5 m clip, the order of
 ORB-SLAM-class absolute trajectory errors on handheld and head-mounted sequences), 3 mm and 0.3 deg
 per-frame jitter, and a short loss about every two minutes. Head-mounted cameras turn fast, so
-rotation noise dominates the error at the feet: 0.3 deg at 1.4 m is 7 mm. ``egomocap dataset``
-prints the resulting camera error after the per-clip similarity alignment of Global MPJPE.
+rotation noise dominates the error at the feet: 0.3 deg at 1.4 m is 7 mm. On the shared clips,
+the true local pose moved to world by these poses has a Global MPJPE of 12.6 mm (median; ``egomocap
+dataset`` records it per clip), a third of the gap between the paper's "+SLAM" Global MPJPE and
+its PA-MPJPE (141.8 vs 102.3 mm); the rest of that gap is the estimator's own error.
 """
 
 from dataclasses import dataclass

@@ -44,6 +44,7 @@ def test_one_npz_per_clip_with_consistent_frames(dataset):
         times, poses = read_tum(out / entry["slam"])
         assert len(times) == round(entry["slam_tracked_fraction"] * frames)
         assert 0 < entry["slam_camera_error_mm"] < 40
+        assert entry["slam_camera_error_mm"] < entry["slam_only_global_mpjpe_mm"] < 80
 
 
 def test_split_by_subject_and_summary(dataset):
