@@ -13,6 +13,8 @@ import numpy as np
 
 from egomocap.dataset import add_dataset_command
 from egomocap.render.cli import add_render_command
+from egomocap.prior_tools import add_prior_command
+from egomocap.train_prior import add_train_prior_command
 
 
 class UsageError(Exception):
@@ -59,6 +61,8 @@ def build_parser():
 
     add_dataset_command(commands)
     add_render_command(commands)
+    add_train_prior_command(commands)
+    add_prior_command(commands)
     return parser
 
 

@@ -1,0 +1,107 @@
+"""`egomocap prior reconstruct | interpolate`: look inside a trained motion prior.
+
+- reconstruct: encode and decode every window of a dataset clip, print the per-joint error.
+- interpolate: decode the straight line between the latents of two windows and draw the decoded
+  skeleton sequences, one row per step (like the paper's Fig. 3), to judge the latent space's
+  smoothness.
+"""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from ego_global_optimizer.priors import WINDOW, load_prior
+from ego_msgs_py.skeleton import DRAW_EDGES, JOINT_NAMES
+from egomocap.train_prior import clip_windows
+
+
+def reconstruction_errors_mm(prior, windows):
+    """Per-window, per-frame, per-joint reconstruction error (N, T, 15) in millimetres."""
+    with torch.no_grad():
+        x = torch.from_numpy(np.ascontiguousarray(windows))
+        return 1000.0 * torch.linalg.vector_norm(prior.reconstruct(x) - x, dim=-1).numpy()
+
+
+def _window_of(spec, kind):
+    """'clip.npz:FRAME' -> the window starting at FRAME in the prior's representation."""
+    path, _, frame = str(spec).rpartition(":")
+    if not path or not frame.isdigit():
+        raise ValueError(f"window '{spec}' must be written CLIP.npz:FIRST_FRAME")
+    windows = clip_windows(Path(path), kind)
+    start = int(frame)
+    if start >= len(windows):
+        raise ValueError(f"window '{spec}': the clip has windows starting at 0..{len(windows) - 1} only")
+    return windows[start:start + 1]
+
+
+def interpolation_picture(prior, window_a, window_b, path, steps=5, panel=150):
+    """Draw decode((1 - a) z_a + a z_b) for ``steps`` values of a from 0 to 1; returns the image."""
+    if not prior.is_vae:
+        raise ValueError(f"a {prior.config['arch']} prior has no latent space to interpolate")
+    with torch.no_grad():
+        za, zb = prior.encode(torch.from_numpy(window_a)), prior.encode(torch.from_numpy(window_b))
+        alphas = torch.linspace(0.0, 1.0, steps)[:, None]
+        decoded = prior.decode((1 - alphas) * za + alphas * zb).numpy()             # (steps, T, 15, 3)
+    # Front view: camera frame (x right, z down the body) or gravity frame (y left, z up).
+    if prior.kind == "local":
+        horizontal, vertical = decoded[..., 0], decoded[..., 2]
+    else:
+        horizontal, vertical = -decoded[..., 1], -decoded[..., 2]
+    lo_h, hi_h = horizontal.min(), horizontal.max()
+    lo_v, hi_v = vertical.min(), vertical.max()
+    scale = 0.9 * panel / max(hi_h - lo_h, hi_v - lo_v, 1e-6)
+    image = np.full((steps * panel + 30, WINDOW * panel // 2 + panel, 3), 255, np.uint8)
+    for row in range(steps):
+        top = row * panel + 30
+        cv2.putText(image, f"a={float(alphas[row]):.2f}", (4, top + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+        for frame in range(WINDOW):
+            left = frame * panel // 2 + panel // 2
+            shade = int(200 * (1 - frame / (WINDOW - 1)))
+            colour = (shade, 80, 255 - shade)  # BGR: from red (first frame) to blue (last)
+            u = left + (horizontal[row, frame] - lo_h) * scale * 0.5
+            v = top + (vertical[row, frame] - lo_v) * scale
+            for a, b in DRAW_EDGES:
+                cv2.line(image, (int(u[a]), int(v[a])), (int(u[b]), int(v[b])), colour, 1, cv2.LINE_AA)
+    cv2.putText(image, f"{prior.kind} {prior.config['arch']} prior: latent interpolation, frames left to right",
+                (4, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"{path}: cannot write the picture")
+    return image
+
+
+def add_prior_command(commands):
+    parser = commands.add_parser("prior", help="reconstruct clips with a motion prior, or interpolate its latents")
+    tools = parser.add_subparsers(dest="tool", required=True, metavar="TOOL")
+    rec = tools.add_parser("reconstruct", help="per-joint reconstruction error of a dataset clip")
+    rec.add_argument("--prior", required=True)
+    rec.add_argument("--sequence", required=True, help="a clip .npz of `egomocap dataset`")
+    rec.set_defaults(run=_run_reconstruct)
+    mix = tools.add_parser("interpolate", help="picture of decoded latent interpolations between two windows")
+    mix.add_argument("--prior", required=True)
+    mix.add_argument("--from", dest="start", required=True, metavar="CLIP.npz:FRAME")
+    mix.add_argument("--to", dest="end", required=True, metavar="CLIP.npz:FRAME")
+    mix.add_argument("--steps", type=int, default=5)
+    mix.add_argument("--out", required=True, help="PNG file")
+    mix.set_defaults(run=_run_interpolate)
+
+
+def _run_reconstruct(args):
+    prior = load_prior(args.prior)
+    windows = clip_windows(Path(args.sequence), prior.kind)
+    if not len(windows):
+        raise ValueError(f"{args.sequence}: shorter than one {WINDOW}-frame window")
+    errors = reconstruction_errors_mm(prior, windows)
+    print(f"{Path(args.sequence).name}: {len(windows)} windows, {prior.kind} {prior.config['arch']} prior")
+    print("| joint | mean error (mm) |\n|---|---|")
+    for j, name in enumerate(JOINT_NAMES):
+        print(f"| {name} | {errors[..., j].mean():.1f} |")
+    print(f"| all (MPJPE) | {errors.mean():.1f} |")
+
+
+def _run_interpolate(args):
+    prior = load_prior(args.prior)
+    interpolation_picture(prior, _window_of(args.start, prior.kind), _window_of(args.end, prior.kind), args.out,
+                          steps=args.steps)
+    print(f"wrote {args.out}")
