@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 
+from egomocap.bench import add_bench_command
 from egomocap.dataset import add_dataset_command
 from egomocap.render.cli import add_render_command
 from egomocap.prior_tools import add_prior_command
@@ -63,6 +64,7 @@ def build_parser():
     add_render_command(commands)
     add_train_prior_command(commands)
     add_prior_command(commands)
+    add_bench_command(commands)
     return parser
 
 

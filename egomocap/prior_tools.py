@@ -4,7 +4,10 @@
 - interpolate: decode the straight line between the latents of two windows and draw the decoded
   skeleton sequences, one row per step (like the paper's Fig. 3), to judge the latent space's
   smoothness.
+- table: the validation figures of trained priors (their .json records) as a Markdown table.
 """
+
+import json
 
 from pathlib import Path
 
@@ -51,7 +54,7 @@ def interpolation_picture(prior, window_a, window_b, path, steps=5, panel=150):
         horizontal, vertical = -decoded[..., 1], -decoded[..., 2]
     lo_h, hi_h = horizontal.min(), horizontal.max()
     lo_v, hi_v = vertical.min(), vertical.max()
-    scale = 0.9 * panel / max(hi_h - lo_h, hi_v - lo_v, 1e-6)
+    scale = 0.9 * panel / max(2.0 * (hi_h - lo_h), hi_v - lo_v, 1e-6)  # frames sit half a panel apart
     image = np.full((steps * panel + 30, WINDOW * panel // 2 + panel, 3), 255, np.uint8)
     for row in range(steps):
         top = row * panel + 30
@@ -60,7 +63,7 @@ def interpolation_picture(prior, window_a, window_b, path, steps=5, panel=150):
             left = frame * panel // 2 + panel // 2
             shade = int(200 * (1 - frame / (WINDOW - 1)))
             colour = (shade, 80, 255 - shade)  # BGR: from red (first frame) to blue (last)
-            u = left + (horizontal[row, frame] - lo_h) * scale * 0.5
+            u = left + panel // 4 + (horizontal[row, frame] - 0.5 * (lo_h + hi_h)) * scale
             v = top + (vertical[row, frame] - lo_v) * scale
             for a, b in DRAW_EDGES:
                 cv2.line(image, (int(u[a]), int(v[a])), (int(u[b]), int(v[b])), colour, 1, cv2.LINE_AA)
@@ -85,6 +88,25 @@ def add_prior_command(commands):
     mix.add_argument("--steps", type=int, default=5)
     mix.add_argument("--out", required=True, help="PNG file")
     mix.set_defaults(run=_run_interpolate)
+    table = tools.add_parser("table", help="Markdown table of trained priors' validation figures")
+    table.add_argument("records", nargs="+", help=".json records written beside trained priors")
+    table.set_defaults(run=_run_table)
+
+
+def figures_table(records):
+    lines = ["| prior | architecture | val reconstruction MPJPE (mm) | training time (s) | parameters | file size (MB) |",
+             "|---|---|---|---|---|---|"]
+    for record in records:
+        config = record["config"]
+        name = config["arch"] + (" (paper size)" if config.get("latent") == 2048 else "")
+        if config.get("linear_path"):
+            name += " + linear path (ours)"
+        if config["arch"] == "gmm":
+            name = f"gmm, {config['components']} components (projection onto its {config['pca']}-d PCA space)"
+        lines.append(f"| {record['kind']} | {name} | {record['validation']['reconstruction_mpjpe_mm']:.1f} | "
+                     f"{record['training']['seconds_this_run']:.0f} | {record['parameters']:,} | "
+                     f"{record['file_bytes'] / 1e6:.2f} |")
+    return "\n".join(lines)
 
 
 def _run_reconstruct(args):
@@ -98,6 +120,16 @@ def _run_reconstruct(args):
     for j, name in enumerate(JOINT_NAMES):
         print(f"| {name} | {errors[..., j].mean():.1f} |")
     print(f"| all (MPJPE) | {errors.mean():.1f} |")
+
+
+def _run_table(args):
+    records = []
+    for path in args.records:
+        try:
+            records.append(json.loads(Path(path).read_text()))
+        except (OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"prior record {path}: cannot read ({err})") from None
+    print(figures_table(records))
 
 
 def _run_interpolate(args):

@@ -37,3 +37,11 @@ def test_missing_calibration_file():
     result = run("calibration", "/no/such/calibration.json")
     assert result.returncode == 2
     assert "cannot read (No such file or directory)" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_bench_writes_its_figures(tmp_path):
+    result = run("bench", "--out", tmp_path / "bench.json", "--calibration", CALIBRATIONS["mo2cap2"], "--repeats", 2)
+    assert result.returncode == 0, result.stderr
+    figures = json.loads((tmp_path / "bench.json").read_text())
+    assert figures["renderer_fps"] > 0 and figures["prior_window_ms"] > 0
+    assert figures["machine"]["cores"] >= 1 and figures["machine"]["cpu"]

@@ -1,0 +1,79 @@
+"""`egomocap bench --out BENCH.json`: the performance figures, each a median over repeated runs.
+
+Measured so far: ``renderer_fps`` (256x256 crop), ``prior_window_ms`` (encode + decode of one
+10-frame window by the shipped local prior, batch 1), and ``machine``. The estimator, optimiser and
+latency figures of CONTRACT.md join as their parts land.
+"""
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import ego_global_optimizer
+from ego_global_optimizer.priors import load_prior
+
+SHIPPED_LOCAL_PRIOR = Path(ego_global_optimizer.__file__).parent / "models" / "local_prior.pt"
+
+
+def machine():
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cores": os.cpu_count(), "cpu": model, "python": platform.python_version(), "torch": str(torch.__version__)}
+
+
+def median_ms(function, repeats, warmup=5):
+    for _ in range(warmup):
+        function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(1000.0 * (time.perf_counter() - start))
+    return float(np.median(times))
+
+
+def prior_window_ms(prior_path=SHIPPED_LOCAL_PRIOR, repeats=200, threads=2):
+    torch.set_num_threads(threads)
+    prior = load_prior(prior_path)
+    window = torch.zeros(1, 10, 15, 3)
+
+    def encode_decode():
+        with torch.inference_mode():
+            prior.decode(prior.encode(window))
+    return median_ms(encode_decode, repeats)
+
+
+def run_bench(calibration, repeats=9):
+    from egomocap.render import benchmark_renderer
+
+    rendering = benchmark_renderer(calibration, sizes=(256,), repeats=repeats)
+    return {
+        "renderer_fps": rendering["sizes"]["256"]["frames_per_second"],
+        "prior_window_ms": round(prior_window_ms(), 3),
+        "machine": machine(),
+    }
+
+
+def add_bench_command(commands):
+    parser = commands.add_parser("bench", help="performance benchmarks (medians) -> BENCH.json")
+    parser.add_argument("--out", required=True, help="output JSON file")
+    parser.add_argument("--calibration", required=True, help="fisheye calibration for the renderer figure")
+    parser.add_argument("--repeats", type=int, default=9)
+    parser.set_defaults(run=_run_bench)
+
+
+def _run_bench(args):
+    figures = run_bench(args.calibration, args.repeats)
+    Path(args.out).write_text(json.dumps(figures, indent=2))
+    print(json.dumps(figures, indent=2))
