@@ -1,7 +1,8 @@
 """`egomocap prior reconstruct | interpolate`: look inside a trained motion prior.
 
 - reconstruct: encode and decode every window of a dataset clip, print the per-joint error.
-- interpolate: decode the straight line between the latents of two windows and draw the decoded
+- interpolate: decode the straight line between the latents of two windows (or two samples of
+  the prior) and draw the decoded
   skeleton sequences, one row per step (like the paper's Fig. 3), to judge the latent space's
   smoothness.
 - table: the validation figures of trained priors (their .json records) as a Markdown table.
@@ -27,24 +28,25 @@ def reconstruction_errors_mm(prior, windows):
         return 1000.0 * torch.linalg.vector_norm(prior.reconstruct(x) - x, dim=-1).numpy()
 
 
-def _window_of(spec, kind):
-    """'clip.npz:FRAME' -> the window starting at FRAME in the prior's representation."""
-    path, _, frame = str(spec).rpartition(":")
-    if not path or not frame.isdigit():
-        raise ValueError(f"window '{spec}' must be written CLIP.npz:FIRST_FRAME")
-    windows = clip_windows(Path(path), kind)
-    start = int(frame)
+def latent_of(prior, spec):
+    """'clip.npz:FRAME' -> the latent of the window starting at FRAME; 'random:SEED' -> a sample of
+    the prior N(0, I)."""
+    source, _, value = str(spec).rpartition(":")
+    if not source or not value.isdigit():
+        raise ValueError(f"latent '{spec}' must be written CLIP.npz:FIRST_FRAME or random:SEED")
+    if source == "random":
+        return torch.randn(1, prior.latent_size, generator=torch.Generator().manual_seed(int(value)))
+    windows = clip_windows(Path(source), prior.kind)
+    start = int(value)
     if start >= len(windows):
-        raise ValueError(f"window '{spec}': the clip has windows starting at 0..{len(windows) - 1} only")
-    return windows[start:start + 1]
-
-
-def interpolation_picture(prior, window_a, window_b, path, steps=5, panel=150):
-    """Draw decode((1 - a) z_a + a z_b) for ``steps`` values of a from 0 to 1; returns the image."""
-    if not prior.is_vae:
-        raise ValueError(f"a {prior.config['arch']} prior has no latent space to interpolate")
+        raise ValueError(f"latent '{spec}': the clip has windows starting at 0..{len(windows) - 1} only")
     with torch.no_grad():
-        za, zb = prior.encode(torch.from_numpy(window_a)), prior.encode(torch.from_numpy(window_b))
+        return prior.encode(torch.from_numpy(windows[start:start + 1]))
+
+
+def interpolation_picture(prior, za, zb, path, steps=5, panel=150):
+    """Draw decode((1 - a) z_a + a z_b) for ``steps`` values of a from 0 to 1; returns the image."""
+    with torch.no_grad():
         alphas = torch.linspace(0.0, 1.0, steps)[:, None]
         decoded = prior.decode((1 - alphas) * za + alphas * zb).numpy()             # (steps, T, 15, 3)
     # Front view: camera frame (x right, z down the body) or gravity frame (y left, z up).
@@ -83,8 +85,9 @@ def add_prior_command(commands):
     rec.set_defaults(run=_run_reconstruct)
     mix = tools.add_parser("interpolate", help="picture of decoded latent interpolations between two windows")
     mix.add_argument("--prior", required=True)
-    mix.add_argument("--from", dest="start", required=True, metavar="CLIP.npz:FRAME")
-    mix.add_argument("--to", dest="end", required=True, metavar="CLIP.npz:FRAME")
+    mix.add_argument("--from", dest="start", required=True, metavar="CLIP.npz:FRAME|random:SEED",
+                     help="the window starting at FRAME of a dataset clip, or a sample of the prior")
+    mix.add_argument("--to", dest="end", required=True, metavar="CLIP.npz:FRAME|random:SEED")
     mix.add_argument("--steps", type=int, default=5)
     mix.add_argument("--out", required=True, help="PNG file")
     mix.set_defaults(run=_run_interpolate)
@@ -134,6 +137,7 @@ def _run_table(args):
 
 def _run_interpolate(args):
     prior = load_prior(args.prior)
-    interpolation_picture(prior, _window_of(args.start, prior.kind), _window_of(args.end, prior.kind), args.out,
-                          steps=args.steps)
+    if not prior.is_vae:
+        raise ValueError(f"a {prior.config['arch']} prior has no latent space to interpolate")
+    interpolation_picture(prior, latent_of(prior, args.start), latent_of(prior, args.end), args.out, steps=args.steps)
     print(f"wrote {args.out}")

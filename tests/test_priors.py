@@ -9,7 +9,7 @@ from ego_global_optimizer.priors import (ARCHITECTURES, DEFAULT_CONFIGS, PAPER_C
                                          from_prior_frame, load_prior, parameter_count, prior_frames, to_prior_frame)
 from ego_msgs_py.skeleton import JOINT_INDEX, PARENTS
 from egomocap.dataset import build_dataset
-from egomocap.prior_tools import interpolation_picture, reconstruction_errors_mm
+from egomocap.prior_tools import interpolation_picture, latent_of, reconstruction_errors_mm
 from egomocap.train_prior import clip_windows, mirror_windows, train_prior
 from shared_data import SHARED_DATA
 
@@ -139,9 +139,11 @@ def test_shipped_priors_load_safely_and_reconstruct_val_windows(small_dataset, t
         assert not set(metadata["data"]["train_clips"]) & set(metadata["data"]["val_clips"])
         windows = clip_windows(small_dataset / "cmu_bvh_iclone_005_01.npz", kind)   # val subject 005
         assert reconstruction_errors_mm(prior, windows).mean() < limit_mm
-    start = clip_windows(small_dataset / "cmu_bvh_iclone_005_01.npz", "local")[:1]
-    end = clip_windows(small_dataset / "cmu_bvh_iclone_007_01.npz", "local")[-1:]
-    interpolation_picture(load_prior(MODELS / "local_prior.pt"), start, end, tmp_path / "mix.png")
+    local = load_prior(MODELS / "local_prior.pt")
+    start = latent_of(local, f"{small_dataset / 'cmu_bvh_iclone_005_01.npz'}:0")
+    interpolation_picture(local, start, latent_of(local, "random:3"), tmp_path / "mix.png")
+    with pytest.raises(ValueError, match=r"the clip has windows starting at 0\.\.\d+ only"):
+        latent_of(local, f"{small_dataset / 'cmu_bvh_iclone_005_01.npz'}:9999")
     assert (tmp_path / "mix.png").stat().st_size > 1000
 
 
