@@ -153,3 +153,23 @@ def test_not_a_prior_file(tmp_path):
         load_prior(tmp_path / "other.pt")
     with pytest.raises(ValueError, match=r"missing\.pt: cannot load"):
         load_prior(tmp_path / "missing.pt")
+
+
+def test_train_prior_command_errors_are_one_line(small_dataset, tmp_path):
+    import subprocess
+    import sys
+
+    egomocap = str(Path(sys.executable).parent / "egomocap")
+    cases = [
+        (["--data", str(tmp_path / "none"), "--kind", "local"], "cannot read manifest.json"),
+        (["--data", str(small_dataset), "--kind", "local", "--config", '{"arch": "conv"}'],
+         "prior config of a conv VAE lacks channels, latent"),
+        (["--data", str(small_dataset), "--kind", "local", "--config", "{arch"], "--config is not valid JSON"),
+        (["--data", str(small_dataset), "--kind", "local", "--arch", "gru", "--paper-size"],
+         "--paper-size is the paper's conv VAE"),
+    ]
+    for arguments, message in cases:
+        result = subprocess.run([egomocap, "train-prior", *arguments, "--out", str(tmp_path / "p.pt")],
+                                capture_output=True, text=True, timeout=120)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1

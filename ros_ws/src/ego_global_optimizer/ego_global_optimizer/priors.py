@@ -232,10 +232,13 @@ NETWORKS = {"conv": (ConvVAE, "channels"), "mlp": (MlpVAE, "hidden"), "gru": (Gr
 
 
 def build_network(config):
-    arch = config["arch"]
+    arch = config.get("arch")
     if arch not in NETWORKS:
         raise ValueError(f"prior architecture '{arch}' is not a VAE (expected one of {', '.join(NETWORKS)})")
     cls, size_key = NETWORKS[arch]
+    missing = [key for key in (size_key, "latent") if key not in config]
+    if missing:
+        raise ValueError(f"prior config of a {arch} VAE lacks {', '.join(missing)}")
     if arch == "conv":
         return cls(config[size_key], config["latent"], linear_path=config.get("linear_path", False))
     return cls(config[size_key], config["latent"])
@@ -323,7 +326,10 @@ class MotionPrior(nn.Module):
         if kind not in KINDS:
             raise ValueError(f"prior kind '{kind}' is unknown (expected one of {', '.join(KINDS)})")
         self.kind, self.config, self.metadata = kind, dict(config), dict(metadata or {})
-        if config["arch"] == "gmm":
+        if config.get("arch") == "gmm":
+            missing = [key for key in ("components", "pca") if key not in config]
+            if missing:
+                raise ValueError(f"prior config of a gmm lacks {', '.join(missing)}")
             self.network = GaussianMixturePrior(config["components"], config["pca"])
         else:
             self.network = build_network(config)
