@@ -382,4 +382,5 @@ def load_prior(path):
 
 
 def parameter_count(module):
-    return sum(p.numel() for p in module.parameters())
+    """Numbers learned from data: parameters and buffers (a GMM's are all buffers)."""
+    return sum(p.numel() for p in module.parameters()) + sum(b.numel() for b in module.buffers())
