@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import torch
 
-from ego_global_optimizer.priors import WINDOW, load_prior
+from ego_global_optimizer.priors import WINDOW, load_prior, parameter_count
 from ego_msgs_py.skeleton import DRAW_EDGES, JOINT_NAMES
 from egomocap.train_prior import clip_windows
 
@@ -127,11 +127,15 @@ def _run_reconstruct(args):
 
 def _run_table(args):
     records = []
-    for path in args.records:
+    for path in map(Path, args.records):
         try:
-            records.append(json.loads(Path(path).read_text()))
+            record = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise ValueError(f"prior record {path}: cannot read ({err})") from None
+        weights = path.with_suffix(".pt")
+        if weights.exists():  # count from the weights, so every row counts the same way
+            record["parameters"] = parameter_count(load_prior(weights))
+        records.append(record)
     print(figures_table(records))
 
 

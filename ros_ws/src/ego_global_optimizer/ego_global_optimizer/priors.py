@@ -292,10 +292,10 @@ class GaussianMixturePrior(nn.Module):
         ridge = 1e-4 * torch.eye(d, dtype=torch.float64)
         for _ in range(iterations):
             chol = torch.linalg.cholesky(covariances)
-            centred = coefficients[:, None, :] - means[None]
-            solved = torch.linalg.solve_triangular(chol[None], centred[..., None], upper=False)[..., 0]
+            centred = coefficients.T[None] - means[:, :, None]                              # (K, d, N)
+            solved = torch.linalg.solve_triangular(chol, centred, upper=False)
             log_prob = (torch.log(weights) - torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
-                        - 0.5 * (solved ** 2).sum(-1))
+                        - 0.5 * (solved ** 2).sum(1).T)                                       # (N, K)
             responsibility = torch.softmax(log_prob, dim=1)                                # (N, K)
             mass = responsibility.sum(0) + 1e-9
             weights = mass / mass.sum()
