@@ -127,18 +127,22 @@ def test_gmm_and_global_priors_train(small_dataset, tmp_path):
 
 
 def test_shipped_priors_load_safely_and_reconstruct_val_windows(small_dataset, tmp_path):
-    for name, kind, limit_mm in (("local_prior.pt", "local", 30.0), ("global_prior.pt", "global_gravity", 30.0)):
+    # Measured when shipped: val MPJPE 16.8 mm (local) and 12.5 mm (global) over all val windows,
+    # 6.3 and 4.1 mm on the val walk 005_01 (clips range 6-33 mm: ballet jumps are the hardest).
+    # The limits allow about twice the walk's figure and a fifth more than the val figure.
+    for name, kind, walk_mm, val_mm in (("local_prior.pt", "local", 12.0, 20.0),
+                                        ("global_prior.pt", "global_gravity", 10.0, 15.0)):
         path = MODELS / name
         assert path.stat().st_size < 20e6
         torch.load(path, weights_only=True)  # no pickled code
         prior = load_prior(path)
         assert prior.kind == kind and prior.config["arch"] == "conv"
         metadata = prior.metadata
-        assert metadata["validation"]["reconstruction_mpjpe_mm"] < limit_mm
+        assert metadata["validation"]["reconstruction_mpjpe_mm"] < val_mm
         assert "cmu_bvh_iclone_005_01" in metadata["data"]["val_clips"]
         assert not set(metadata["data"]["train_clips"]) & set(metadata["data"]["val_clips"])
         windows = clip_windows(small_dataset / "cmu_bvh_iclone_005_01.npz", kind)   # val subject 005
-        assert reconstruction_errors_mm(prior, windows).mean() < limit_mm
+        assert reconstruction_errors_mm(prior, windows).mean() < walk_mm
     local = load_prior(MODELS / "local_prior.pt")
     start = latent_of(local, f"{small_dataset / 'cmu_bvh_iclone_005_01.npz'}:0")
     interpolation_picture(local, start, latent_of(local, "random:3"), tmp_path / "mix.png")
