@@ -31,7 +31,8 @@ $(BUILT): $(INSTALLED) $(ROS_SOURCES)
 
 demo: install
 	@echo "make demo: the end-to-end demo (bag -> node graph -> metrics) is not built yet; it lands with"
-	@echo "the node-graph issue. What runs today: 'make test', and '$(BIN)/egomocap calibration FILE'."
+	@echo "the node-graph issue. What runs today: 'make test' and '$(BIN)/egomocap --help' (calibration,"
+	@echo "dataset, render, train-prior, prior, bench; see the README)."
 	@exit 2
 
 test: install
