@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ego_msgs_py.transforms import make_transform, matrix_to_quaternion, quaternion_to_matrix
+from ego_msgs_py.transforms import (axis_angle_to_matrix, axis_rotation, make_transform, matrix_to_quaternion,
+                                    quaternion_to_matrix)
 
 
 @dataclass(frozen=True)
@@ -51,16 +52,6 @@ class SlamTrajectory:
     times: np.ndarray        # (T,) seconds
     cam_to_world: np.ndarray # (T, 4, 4); NaN where not tracked
     tracked: np.ndarray      # (T,) bool
-
-
-def _rotation_about(axes, angles):
-    """Rodrigues: unit axes (..., 3), angles (...) in radians -> rotation matrices (..., 3, 3)."""
-    half = angles[..., None] / 2.0
-    return quaternion_to_matrix(np.concatenate([axes * np.sin(half), np.cos(half)], axis=-1))
-
-
-def _yaw(angles):
-    return _rotation_about(np.broadcast_to([0.0, 0.0, 1.0], angles.shape + (3,)), angles)
 
 
 def simulate_slam(cam_to_world, fps, noise=SlamNoise(), seed=0):
@@ -96,14 +87,14 @@ def simulate_slam(cam_to_world, fps, noise=SlamNoise(), seed=0):
 
     origin = truth[0, :3, 3]
     position = origin + noise.scale * (truth[:, :3, 3] - origin)
-    drift = _yaw(drift_yaw)
+    drift = axis_rotation("z", drift_yaw)
     position = origin + np.einsum("tij,tj->ti", drift, position - origin) + drift_position
     rotation = drift @ truth[:, :3, :3]
 
     jitter_axes = rng.normal(size=(frames, 3))
     jitter_axes /= np.linalg.norm(jitter_axes, axis=-1, keepdims=True)
     jitter_angles = rng.normal(0.0, np.radians(noise.jitter_rotation_deg), frames)
-    rotation = rotation @ _rotation_about(jitter_axes, jitter_angles)
+    rotation = rotation @ axis_angle_to_matrix(jitter_axes, jitter_angles)
     position = position + rng.normal(0.0, noise.jitter_position_m, (frames, 3))
 
     estimate = make_transform(rotation, position)

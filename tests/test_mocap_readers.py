@@ -9,7 +9,7 @@ from ego_msgs_py.skeleton import BONES, JOINT_INDEX, LEFT_RIGHT_BONE_PAIRS, bone
 from egomocap.mocap.asfamc import read_asf_amc
 from egomocap.mocap.bvh import read_bvh
 from egomocap.mocap.clip import MocapError
-from egomocap.mocap.kinematics import axis_rotation
+from ego_msgs_py.transforms import axis_rotation
 from egomocap.mocap.load import find_mocap_files, load_clip, read_motion
 from shared_data import SHARED_DATA
 

@@ -1,7 +1,7 @@
 import numpy as np
 
-from ego_msgs_py.transforms import (apply_transform, invert_transform, make_transform, matrix_to_quaternion,
-                                    quaternion_to_matrix)
+from ego_msgs_py.transforms import (apply_transform, axis_angle_to_matrix, axis_rotation, heading_frame, invert_transform,
+                                    make_transform, matrix_to_quaternion, quaternion_to_matrix)
 
 
 def random_quaternions(n, seed=0):
@@ -36,3 +36,19 @@ def test_invert_and_apply():
     np.testing.assert_allclose(apply_transform(invert_transform(t), moved), points, atol=1e-12)
     np.testing.assert_allclose(invert_transform(t) @ t, np.broadcast_to(np.eye(4), t.shape), atol=1e-12)
     np.testing.assert_allclose(moved[2, 7], t[2, :3, :3] @ points[2, 7] + t[2, :3, 3])
+
+
+def test_axis_rotations_agree_with_axis_angle():
+    angles = np.linspace(-3, 3, 7)
+    for axis, vector in zip("xyz", np.eye(3)):
+        np.testing.assert_allclose(axis_rotation(axis, angles),
+                                   axis_angle_to_matrix(np.broadcast_to(vector, (7, 3)), angles), atol=1e-12)
+    np.testing.assert_allclose(axis_rotation("z", np.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-15)
+
+
+def test_heading_frame_is_gravity_aligned_and_faces_forward():
+    frame = heading_frame(np.array([[0.0, 0.3, 0.1], [-0.3, 0.0, -0.2]]))
+    np.testing.assert_allclose(frame[0], np.eye(3), atol=1e-12)           # left along +y: forward is +x
+    np.testing.assert_allclose(frame[1][:, 0], [0.0, 1.0, 0.0], atol=1e-12)  # left along -x: forward is +y
+    np.testing.assert_allclose(np.linalg.det(frame), 1.0)
+    assert not heading_frame(np.array([0.0, 0.0, 1.0])).any()               # a vertical line: no frame

@@ -17,20 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ego_msgs_py.transforms import quaternion_to_matrix
-
-
-def axis_rotation(axis, angle):
-    """Rotations about the x, y or z axis by ``angle`` radians (...,) -> (..., 3, 3)."""
-    angle = np.asarray(angle, dtype=np.float64)
-    c, s = np.cos(angle), np.sin(angle)
-    one, zero = np.ones_like(angle), np.zeros_like(angle)
-    rows = {
-        "x": ((one, zero, zero), (zero, c, -s), (zero, s, c)),
-        "y": ((c, zero, s), (zero, one, zero), (-s, zero, c)),
-        "z": ((c, -s, zero), (s, c, zero), (zero, zero, one)),
-    }[axis.lower()]
-    return np.stack([np.stack(row, -1) for row in rows], -2)
+from ego_msgs_py.transforms import axis_rotation, quaternion_to_matrix
 
 
 def euler_matrix(angles, axes):

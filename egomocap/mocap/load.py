@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ego_msgs_py.transforms import heading_frame
+
 from .amp import is_amp_motion, read_amp
 from .asfamc import read_asf_amc
 from .bvh import read_bvh
@@ -175,14 +177,11 @@ def _entry_points(entry, index, global_rotations, positions, offset_scale):
 
 def _body_frame(left_minus_right, path):
     """B: columns forward, left, up (world); left is the horizontal part of the shoulder line."""
-    left = np.array([left_minus_right[0], left_minus_right[1], 0.0])
-    norm = np.linalg.norm(left)
-    if norm < 1e-9:
+    frame = heading_frame(left_minus_right)
+    if not frame[2, 2]:
         raise MocapError(f"{path}: the rest pose's shoulder line is vertical, so it gives no body frame; "
                          "give head_axes in a map file")
-    left /= norm
-    up = np.array([0.0, 0.0, 1.0])
-    return np.stack([np.cross(left, up), left, up], axis=1)
+    return frame
 
 
 def load_clip(path, rig=None, map_file=None, fps=OUTPUT_FPS):

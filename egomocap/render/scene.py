@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from ego_msgs_py.skeleton import JOINT_INDEX
+from ego_msgs_py.transforms import axis_rotation
 
 from .body import GROUP_NAMES
 
@@ -354,8 +355,7 @@ def standing_world_from_camera(local_joints, position_xy=(0.0, 0.0), heading=0.0
     front /= np.linalg.norm(front)
     left = np.cross(up, front)
     body_from_camera = np.stack([front, left, up], axis=0)  # rows: body axes in camera coordinates
-    yaw = np.array([[np.cos(heading), -np.sin(heading), 0.0], [np.sin(heading), np.cos(heading), 0.0],
-                    [0.0, 0.0, 1.0]])
+    yaw = axis_rotation("z", heading)
     result = np.eye(4)
     result[:3, :3] = yaw @ body_from_camera
     height = -(j @ up).min() + clearance

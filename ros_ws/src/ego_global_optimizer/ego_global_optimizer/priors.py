@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 from ego_msgs_py.skeleton import JOINT_INDEX, NUM_JOINTS
+from ego_msgs_py.transforms import heading_frame
 
 WINDOW = 10
 FEATURES = NUM_JOINTS * 3
@@ -52,17 +53,6 @@ DEFAULT_CONFIGS = {
 
 # --------------------------------------------------------------------------------- representations
 
-def _heading_frames(first_pose):
-    """(B, 15, 3) first-frame world poses -> (B, 3, 3) rotations (columns forward, left, up)."""
-    left = first_pose[:, JOINT_INDEX["L_shoulder"]] - first_pose[:, JOINT_INDEX["R_shoulder"]]
-    left = left * torch.tensor([1.0, 1.0, 0.0], dtype=left.dtype)
-    left = left / torch.linalg.vector_norm(left, dim=-1, keepdim=True).clamp(min=1e-9)
-    up = torch.zeros_like(left)
-    up[:, 2] = 1.0
-    forward = torch.linalg.cross(left, up, dim=-1)
-    return torch.stack([forward, left, up], dim=-1)
-
-
 def prior_frames(kind, global_windows=None, cam_to_world=None):
     """The world-from-prior-frame transforms (R (B, 3, 3), t (B, 3)) of windows of a global kind.
 
@@ -74,7 +64,8 @@ def prior_frames(kind, global_windows=None, cam_to_world=None):
         return first[:, :3, :3], first[:, :3, 3]
     if kind == "global_gravity":
         first = torch.as_tensor(global_windows)[:, 0]
-        return _heading_frames(first), first[:, JOINT_INDEX["Neck"]]
+        left = (first[:, JOINT_INDEX["L_shoulder"]] - first[:, JOINT_INDEX["R_shoulder"]]).detach().cpu().numpy()
+        return torch.as_tensor(heading_frame(left), dtype=first.dtype), first[:, JOINT_INDEX["Neck"]]
     raise ValueError(f"prior kind '{kind}' has no world frame (expected one of {KINDS[1:]})")
 
 

@@ -39,6 +39,36 @@ def matrix_to_quaternion(rotation):
     return np.where(q[..., 3:] < 0, -q, q)
 
 
+def axis_rotation(axis, angle):
+    """Rotations about the x, y or z axis by ``angle`` radians (...,) -> (..., 3, 3)."""
+    angle = np.asarray(angle, dtype=np.float64)
+    c, s = np.cos(angle), np.sin(angle)
+    one, zero = np.ones_like(angle), np.zeros_like(angle)
+    rows = {
+        "x": ((one, zero, zero), (zero, c, -s), (zero, s, c)),
+        "y": ((c, zero, s), (zero, one, zero), (-s, zero, c)),
+        "z": ((c, -s, zero), (s, c, zero), (zero, zero, one)),
+    }[axis.lower()]
+    return np.stack([np.stack(row, -1) for row in rows], -2)
+
+
+def axis_angle_to_matrix(axes, angles):
+    """Unit axes (..., 3) and angles (...) in radians -> rotation matrices (..., 3, 3)."""
+    half = np.asarray(angles, dtype=np.float64)[..., None] / 2.0
+    return quaternion_to_matrix(np.concatenate([np.asarray(axes) * np.sin(half), np.cos(half)], axis=-1))
+
+
+def heading_frame(left):
+    """Gravity-aligned body frames (..., 3, 3), columns forward, left, up (world z up), from
+    vectors (..., 3) pointing to the body's left (e.g. L_shoulder - R_shoulder): left is their
+    horizontal part, forward = left x up. A vertical vector gives zeros (the caller decides)."""
+    left = np.asarray(left, dtype=np.float64) * [1.0, 1.0, 0.0]
+    norm = np.linalg.norm(left, axis=-1, keepdims=True)
+    left = np.divide(left, norm, out=np.zeros_like(left), where=norm > 1e-9)
+    up = np.broadcast_to([0.0, 0.0, 1.0], left.shape)
+    return np.stack([np.cross(left, up), left, up * (norm > 1e-9)], axis=-1)
+
+
 def make_transform(rotation, translation):
     """(..., 3, 3) rotations and (..., 3) translations -> (..., 4, 4) homogeneous transforms."""
     rotation = np.asarray(rotation, dtype=np.float64)
