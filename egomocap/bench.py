@@ -1,8 +1,12 @@
 """`egomocap bench --out BENCH.json`: the performance figures, each a median over repeated runs.
 
 Measured so far: ``renderer_fps`` (256x256 crop), ``prior_window_ms`` (encode + decode of one
-10-frame window by the shipped local prior, batch 1), and ``machine``. The estimator, optimiser and
-latency figures of CONTRACT.md join as their parts land.
+10-frame window by the shipped local prior, batch 1), ``optimizer_ms_per_segment`` (local + global
+stage, default configuration, shipped priors) and ``paper_config_ms_per_segment`` (the paper's
+configuration in the same process: conv priors of the paper's size, latent 2048, LBFGS with 25
+iterations; its weights are seeded random ones, as the 130 MB trained ones are not shipped, which
+changes nothing of the arithmetic), both on the oracle estimates of a real walk, and ``machine``.
+The estimator and latency figures of CONTRACT.md join as their parts land.
 """
 
 import json
@@ -54,6 +58,43 @@ def prior_window_ms(prior_path=SHIPPED_LOCAL_PRIOR, repeats=200, threads=2):
     return median_ms(encode_decode, repeats)
 
 
+BENCH_CLIP = "mocap/cmu_asfamc/subjects/02/02_01.amc"  # a walk of the test split (72 frames)
+
+
+def optimizer_segment_ms(calibration, mocap=None, passes=3, threads=2):
+    """Median ms per segment (local + global) of the default and of the paper's configuration,
+    side by side in this process, on the oracle estimates and simulated SLAM of a real walk."""
+    from dataclasses import replace
+
+    from ego_global_optimizer.optimizer import OptimizerConfig, optimize_sequence
+    from ego_global_optimizer.priors import PAPER_CONV, MotionPrior
+    from egomocap.evaluate import Priors, prepare_clip
+    from egomocap.paths import shared_data
+
+    torch.set_num_threads(threads)
+    from ego_msgs_py.fisheye import FisheyeCamera
+
+    camera = FisheyeCamera.from_file(calibration)
+    inputs = prepare_clip(mocap or shared_data() / BENCH_CLIP, calibration)
+    priors = Priors()
+    torch.manual_seed(0)
+    paper = {kind: MotionPrior(kind, PAPER_CONV).eval() for kind in ("local", "global_gravity")}
+    runs = {"optimizer_ms_per_segment": (OptimizerConfig(), priors.get("local_prior"), priors.get("global_prior")),
+            "paper_config_ms_per_segment": (replace(OptimizerConfig(), iterations=25), paper["local"],
+                                            paper["global_gravity"])}
+    figures = {}
+    for name, (config, local_prior, global_prior) in runs.items():
+        segment_ms = []
+        for _ in range(passes if name == "optimizer_ms_per_segment" else 1):
+            result = optimize_sequence(camera, local_prior, global_prior, inputs.heatmaps,
+                                       inputs.local_init, inputs.slam, config)
+            segment_ms += result.timing.total_ms
+        figures[name] = round(float(np.median(segment_ms)), 2)
+    figures["paper_to_default_ratio"] = round(figures["paper_config_ms_per_segment"]
+                                              / figures["optimizer_ms_per_segment"], 1)
+    return figures
+
+
 def run_bench(calibration, repeats=9):
     from egomocap.render import benchmark_renderer
 
@@ -61,6 +102,7 @@ def run_bench(calibration, repeats=9):
     return {
         "renderer_fps": rendering["sizes"]["256"]["frames_per_second"],
         "prior_window_ms": round(prior_window_ms(), 3),
+        **optimizer_segment_ms(calibration),
         "machine": machine(),
     }
 

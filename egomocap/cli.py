@@ -13,6 +13,7 @@ import numpy as np
 
 from egomocap.bench import add_bench_command
 from egomocap.dataset import add_dataset_command
+from egomocap.evaluate import add_eval_commands
 from egomocap.render.cli import add_render_command
 from egomocap.prior_tools import add_prior_command
 from egomocap.train_prior import add_train_prior_command
@@ -64,6 +65,7 @@ def build_parser():
     add_render_command(commands)
     add_train_prior_command(commands)
     add_prior_command(commands)
+    add_eval_commands(commands)
     add_bench_command(commands)
     return parser
 

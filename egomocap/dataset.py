@@ -77,10 +77,19 @@ def slam_errors_mm(local, global_joints, cam_to_world, slam, window=100):
     return 1000.0 * float(np.concatenate(camera_errors).mean()), 1000.0 * float(np.concatenate(joint_errors).mean())
 
 
+def egocentric_clip(path, camera=HeadCamera(), rig=None, map_file=None):
+    """One mocap file -> (clip in its normalised world, local (T, 15, 3), cam_to_world (T, 4, 4)) at 25 fps."""
+    from egomocap.mocap.load import load_clip
+
+    clip = normalise_world(load_clip(path, rig=rig, map_file=map_file, fps=FPS))
+    local, cam_to_world = egocentric_views(clip, camera)
+    return clip, local, cam_to_world
+
+
 def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, noise=SlamNoise(),
                   seed=0, rig=None, map_file=None, progress=print):
     """Convert every mocap file under ``mocap_paths``; returns the manifest (also written)."""
-    from egomocap.mocap.load import find_mocap_files, load_clip
+    from egomocap.mocap.load import find_mocap_files
 
     out_dir = Path(out_dir)
     files = find_mocap_files(mocap_paths)
@@ -91,8 +100,7 @@ def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, n
 
     clips = []
     for path in files:
-        clip = normalise_world(load_clip(path, rig=rig, map_file=map_file, fps=FPS))
-        local, cam_to_world = egocentric_views(clip, camera)
+        clip, local, cam_to_world = egocentric_clip(path, camera, rig, map_file)
         split = split_of(clip.subject)
         np.savez_compressed(
             out_dir / f"{clip.name}.npz", local=local.astype(np.float32), **{"global": clip.joints.astype(np.float32)},

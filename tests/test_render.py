@@ -8,6 +8,7 @@ import pytest
 from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_INDEX
+from egomocap.dataset import egocentric_clip
 from egomocap.headcam import HeadCamera
 from egomocap.render import (FIRST_BODY_PART, MEAN_LOCAL_POSE, PART_ID, FisheyeRenderer, benchmark_renderer,
                              build_body, MEAN_POSE_CAMERA, contact_sheet, heatmap_sheet,
@@ -15,7 +16,7 @@ from egomocap.render import (FIRST_BODY_PART, MEAN_LOCAL_POSE, PART_ID, FisheyeR
 from egomocap.render.body import LEG_PARTS, Ellipsoid, RoundCone
 from egomocap.render.cli import add_render_command, frame_rng, sequence_look
 from egomocap.render.raycast import first_hits, intersect, ray_round_cone
-from shared_data import CALIBRATIONS
+from shared_data import CALIBRATIONS, SHARED_DATA
 
 HEAD = MEAN_POSE_CAMERA.camera_from_head()
 WORLD = standing_world_from_camera(MEAN_LOCAL_POSE)
@@ -120,6 +121,33 @@ def test_heatmaps_peak_at_the_projected_joints(mo2cap2):
         row, col = np.unravel_index(frame.heatmaps[j].argmax(), (64, 64))
         assert abs(col - cells[j, 0]) <= 0.5 and abs(row - cells[j, 1]) <= 0.5
         assert frame.heatmaps[j].max() > 0.8
+
+
+def test_joint_visibility_equals_the_rendered_labels(mo2cap2):
+    _, local, cam_to_world = egocentric_clip(SHARED_DATA / "mocap" / "cmu_asfamc" / "subjects" / "02" / "02_05.amc")
+    head = HeadCamera().camera_from_head()
+    shape, appearance = sequence_look(0, "02_05", cam_to_world)
+    hidden_and_seen = np.zeros(2, int)
+    for index in range(0, len(local), 40):
+        args = (local[index], head, cam_to_world[index])
+        frame = mo2cap2.render(*args, frame_rng(0, "02_05", index), 256, appearance=appearance, shape=shape)
+        visible, in_circle = mo2cap2.joint_visibility(*args, frame_rng(0, "02_05", index), appearance=appearance,
+                                                      shape=shape)
+        np.testing.assert_array_equal(visible, frame.visible)
+        np.testing.assert_array_equal(in_circle, frame.heatmaps.any(axis=(1, 2)))
+        hidden_and_seen += [(~visible).sum(), visible.sum()]
+    assert hidden_and_seen.min() > 10
+    # Shape and appearance drawn from the generator (seeds whose body shapes change what is seen),
+    # in render's order; a joint outside the circle.
+    pose = MEAN_LOCAL_POSE.copy()
+    pose[JOINT_INDEX["L_wrist"]] = [-0.10, -0.05, -0.20]
+    seen = set()
+    for seed in (2, 3, 4):
+        visible, in_circle = mo2cap2.joint_visibility(pose, HEAD, WORLD, rng=seed)
+        np.testing.assert_array_equal(visible, mo2cap2.render(pose, HEAD, WORLD, rng=seed).visible)
+        assert in_circle.sum() == 14 and not in_circle[JOINT_INDEX["L_wrist"]]
+        seen.add(visible.tobytes())
+    assert len(seen) > 1
 
 
 def test_round_cone_intersection_is_exact_and_culling_drops_no_hit():

@@ -207,6 +207,16 @@ class FisheyeRenderer:
         part, distance, _, _ = self._trace(frame, self.camera.rays(np.asarray(uv, dtype=np.float64).reshape(-1, 2)))
         return part, distance
 
+    def joint_visibility(self, local_joints, camera_from_head, world_from_camera, rng=0, appearance=None,
+                         shape=None):
+        """(visible (15,), in_circle (15,)) bools of the scene :meth:`render` draws with these
+        arguments (``visible`` equals its ``render(...).visible``), tracing only the joints' rays:
+        labels without an image."""
+        joints, frame = self._prepare(local_joints, camera_from_head, world_from_camera, _generator(rng),
+                                      appearance, shape)
+        _, visible, in_circle = self._joint_labels(frame, joints)
+        return visible, in_circle
+
     # ----------------------------------------------------------------------------- rendering
 
     def render(self, local_joints, camera_from_head, world_from_camera, rng=0, size=256, appearance=None,

@@ -1,0 +1,579 @@
+"""`egomocap eval` and `egomocap tune`: the offline benchmark (the project's Tables 1 and 2).
+
+Per clip of real mocap: the egocentric views of the virtual head-mounted camera, the estimator's
+heatmaps and local poses (``oracle``: ground truth with the documented noise of
+:mod:`egomocap.oracle`, joint visibility from the renderer's scene), simulated SLAM (the same
+seeded odometry as ``egomocap dataset``), then every method on the same inputs:
+
+- ``slam``: the per-frame local estimate moved to the world by the SLAM pose ("+SLAM");
+- ``slam_smooth``: the same, Gaussian-filtered over time, sigma tuned on val ("+SLAM+Smooth");
+- ``ours``: local + global optimisation with the shipped conv priors;
+- ablations: ``no_local_opt``, ``no_global_opt``, ``no_prior`` (joints optimised directly),
+  ``gmm_prior`` (joints with the GMM's likelihood), ``single_frame_vae``, ``gru_vae``,
+  ``mlp_vae`` (the shipped ablation priors), ``conventional_reproj`` (squared 2D distance to the
+  heatmap peaks instead of heatmap values).
+
+Metrics (:func:`egomocap.metrics.pose_metrics`) per clip, then averaged over clips weighted by
+their frames. ``egomocap tune`` chooses the weights on the val split only; the report records
+the weights it used.
+"""
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+import ego_global_optimizer
+from ego_msgs_py.transforms import apply_transform
+from egomocap.dataset import FPS, SPLITS, egocentric_clip, slam_seed, split_of
+from egomocap.metrics import GLOBAL_WINDOW, globally_aligned, pose_metrics
+from egomocap.slam_sim import SlamNoise, simulate_slam
+
+MODELS = Path(ego_global_optimizer.__file__).parent / "models"
+METHODS = ("slam", "slam_smooth", "ours", "no_local_opt", "no_global_opt", "no_prior", "gmm_prior",
+           "single_frame_vae", "gru_vae", "mlp_vae", "conventional_reproj")
+ABLATION_PRIORS = {"gmm_prior": "gmm", "single_frame_vae": "single_frame", "gru_vae": "gru", "mlp_vae": "mlp"}
+METRIC_KEYS = ("global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm")
+PAPER_ROWS = {  # METHOD_FACTS.md: Global / PA / BA on the paper's dataset, for the Markdown table
+    "slam": (141.8, 102.3, 74.46), "slam_smooth": (135.5, 96.37, 70.84), "ours": (119.5, 82.06, 62.07),
+    "no_local_opt": (134.7, 96.33, 70.77), "no_global_opt": (123.1, 84.99, 64.10),
+    "no_prior": (128.1, 92.31, 68.10), "gmm_prior": (125.0, 90.12, 67.50),
+    "single_frame_vae": (122.2, 87.04, 65.58), "gru_vae": (126.7, 86.48, 66.46), "mlp_vae": (122.2, 85.07, 65.05),
+    "conventional_reproj": (128.2, 89.97, 67.99),
+}
+LABELS = {
+    "slam": "+SLAM", "slam_smooth": "+SLAM+Smooth", "ours": "Ours", "no_local_opt": "w/o local optim.",
+    "no_global_opt": "w/o global optim.", "no_prior": "w/o motion prior", "gmm_prior": "GMM prior",
+    "single_frame_vae": "single-frame VAE", "gru_vae": "GRU (VIBE/MEVA-style) VAE", "mlp_vae": "MLP VAE",
+    "conventional_reproj": "conventional reprojection",
+}
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Everything the tuning chooses: the optimiser's config, the smoothing baseline's sigma and
+    the single weights of two ablations whose terms have other units."""
+
+    optimizer: object = None                 # OptimizerConfig; None: the shipped defaults
+    smooth_sigma_frames: float = 2.0
+    conventional_reprojection_weight: float = 1e-4
+    gmm_prior_weight: float = 0.1
+
+
+def default_settings():
+    from ego_global_optimizer.optimizer import OptimizerConfig
+
+    return Settings(optimizer=OptimizerConfig())
+
+
+def settings_to_dict(settings):
+    return asdict(settings)
+
+
+def settings_from_dict(data):
+    from ego_global_optimizer.optimizer import OptimizerConfig, StageWeights
+
+    data = dict(data)
+    optimizer = dict(data.pop("optimizer"))
+    optimizer["local_weights"] = StageWeights(**optimizer["local_weights"])
+    optimizer["global_weights"] = StageWeights(**optimizer["global_weights"])
+    return Settings(optimizer=OptimizerConfig(**optimizer), **data)
+
+
+# --------------------------------------------------------------------------------- inputs
+
+@dataclass
+class ClipInputs:
+    name: str
+    split: str
+    gt_global: np.ndarray      # (T, 15, 3) world
+    gt_local: np.ndarray       # (T, 15, 3) camera frame
+    heatmaps: np.ndarray       # (T, 15, 64, 64)
+    local_init: np.ndarray     # (T, 15, 3) estimator output
+    slam: np.ndarray           # (T, 4, 4), NaN where not tracked
+    true_cam_to_world: np.ndarray
+    estimator_ms_per_frame: float
+
+
+def select_clips(mocap_paths, split="all"):
+    """Mocap files under ``mocap_paths`` whose performer belongs to ``split`` (or all)."""
+    from egomocap.mocap.load import find_mocap_files
+
+    if split not in SPLITS + ("all",):
+        raise ValueError(f"split must be one of {', '.join(SPLITS + ('all',))} (got {split!r})")
+    files = find_mocap_files(mocap_paths)
+    if not files:
+        raise ValueError(f"no mocap files (.bvh, .amc, AMP .npy) under {', '.join(map(str, mocap_paths))}")
+    return files, split
+
+
+def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, slam_noise=SlamNoise(),
+                 max_frames=None):
+    """The inputs every method shares for one mocap file, or None if its performer is not in ``split``."""
+    from ego_msgs_py.fisheye import FisheyeCamera
+    from egomocap.oracle import oracle_estimates, sequence_visibility
+    from egomocap.render import FisheyeRenderer
+
+    clip, local, cam_to_world = egocentric_clip(path)
+    clip_split = split_of(clip.subject)
+    if split != "all" and clip_split != split:
+        return None
+    frames = slice(0, max_frames)
+    local, cam_to_world, gt_global = local[frames], cam_to_world[frames], clip.joints[frames]
+    if estimator != "oracle":
+        raise ValueError(f"estimator {estimator!r} is not available yet: the network lands with the estimator "
+                         "issue; use --estimator oracle")
+    camera = FisheyeCamera.from_file(calibration)
+    renderer = FisheyeRenderer(camera)
+    start = time.perf_counter()
+    from egomocap.headcam import HeadCamera
+    visible, in_circle = sequence_visibility(renderer, local, HeadCamera().camera_from_head(), cam_to_world,
+                                             clip.name, seed)
+    estimate = oracle_estimates(local, visible, in_circle, camera, seed=seed, name=clip.name)
+    estimator_ms = 1000.0 * (time.perf_counter() - start) / len(local)
+    slam = simulate_slam(cam_to_world, FPS, slam_noise, seed=slam_seed(clip.name, seed))
+    return ClipInputs(clip.name, clip_split, gt_global, local, estimate.heatmaps, estimate.local_pose,
+                      slam.cam_to_world, cam_to_world, estimator_ms)
+
+
+# --------------------------------------------------------------------------------- methods
+
+def gaussian_smooth(sequence, sigma):
+    """Gaussian filter over time (axis 0) with edge reflection; NaN frames stay NaN."""
+    sequence = np.asarray(sequence, dtype=np.float64)
+    if sigma <= 0:
+        return sequence.copy()
+    radius = int(np.ceil(3 * sigma))
+    offsets = np.arange(-radius, radius + 1)
+    kernel = np.exp(-0.5 * (offsets / sigma) ** 2)
+    finite = np.isfinite(sequence).all(axis=tuple(range(1, sequence.ndim)))
+    values = np.where(finite.reshape(-1, *[1] * (sequence.ndim - 1)), sequence, 0.0)
+    indices = np.abs(np.arange(len(sequence))[:, None] + offsets[None])  # reflect at the start ...
+    last = len(sequence) - 1
+    indices = np.where(indices > last, 2 * last - indices, indices).clip(0, last)  # ... and the end
+    weights = kernel[None] * finite[indices]
+    out = np.einsum("tk,tk...->t...", weights, values[indices]) / weights.sum(1).reshape(-1, *[1] * (sequence.ndim - 1))
+    out[~finite] = np.nan
+    return out
+
+
+def slam_baseline(inputs, scale_mode="metric"):
+    """Per-frame estimates moved to the world by the SLAM pose (filled where not tracked, as the
+    optimiser fills them). With ``scale_mode="body"`` the odometry is scaled by the body's
+    estimate over the whole clip (offline, which favours the baseline over the causal estimate
+    of the optimiser), or left as it is when there is too little walking to tell."""
+    from ego_global_optimizer.optimizer import fill_camera_poses
+    from ego_global_optimizer.scale import estimate_scale
+
+    slam = inputs.slam.copy()
+    if scale_mode == "body":
+        slam[:, :3, 3] *= estimate_scale(inputs.local_init, inputs.slam) or 1.0
+    poses, _ = fill_camera_poses(slam)
+    return apply_transform(poses, inputs.local_init)
+
+
+class Priors:
+    """The shipped priors, loaded once per process."""
+
+    def __init__(self):
+        from ego_global_optimizer.priors import load_prior
+
+        self._load = load_prior
+        self._cache = {}
+
+    def get(self, name):
+        if name not in self._cache:
+            path = MODELS / f"{name}.pt" if name in ("local_prior", "global_prior") else MODELS / "ablation" / f"{name}.pt"
+            self._cache[name] = self._load(path)
+        return self._cache[name]
+
+
+def method_setup(method, settings, priors):
+    """(OptimizerConfig, local prior, global prior) of an optimising method."""
+    config = settings.optimizer
+    local, world = priors.get("local_prior"), priors.get("global_prior")
+    if method == "ours":
+        return config, local, world
+    if method == "no_local_opt":
+        return replace(config, local_stage=False), None, world
+    if method == "no_global_opt":
+        return replace(config, global_stage=False), local, None
+    if method == "no_prior":
+        return replace(config, variable="joints"), None, None
+    if method == "conventional_reproj":
+        weights = replace(config.local_weights, reprojection=settings.conventional_reprojection_weight)
+        return replace(config, reprojection="joints", local_weights=weights), local, world
+    arch = ABLATION_PRIORS[method]
+    local, world = priors.get(f"local_{arch}"), priors.get(f"global_{arch}")
+    if arch == "gmm":
+        return (replace(config, variable="joints",
+                        local_weights=replace(config.local_weights, prior=settings.gmm_prior_weight),
+                        global_weights=replace(config.global_weights, prior=settings.gmm_prior_weight)),
+                local, world)
+    return config, local, world
+
+
+def run_method(method, inputs, camera, settings, priors):
+    """World poses (T, 15, 3) of one method, its per-segment timings (ms) and the odometry scale
+    it used per frame (None for the baselines)."""
+    from ego_global_optimizer.optimizer import optimize_sequence
+
+    scale_mode = settings.optimizer.scale_mode
+    if method == "slam":
+        return slam_baseline(inputs, scale_mode), [], None
+    if method == "slam_smooth":
+        return gaussian_smooth(slam_baseline(inputs, scale_mode), settings.smooth_sigma_frames), [], None
+    config, local_prior, global_prior = method_setup(method, settings, priors)
+    result = optimize_sequence(camera, local_prior, global_prior, inputs.heatmaps, inputs.local_init,
+                               inputs.slam, config)
+    return result.world, result.timing.total_ms, result.scale
+
+
+def clip_metrics(prediction, inputs):
+    finite = np.isfinite(prediction).all(axis=(1, 2))
+    if finite.sum() < 3:
+        raise ValueError(f"{inputs.name}: fewer than 3 frames with a world pose")
+    return pose_metrics(prediction[finite], inputs.gt_global[finite], FPS), int(finite.sum())
+
+
+_INPUTS = {}  # per process: the inputs of clips seen already (tuning evaluates them many times)
+
+
+def _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale):
+    key = (path, calibration, split, estimator, seed, max_frames, slam_scale)
+    if key not in _INPUTS:
+        _INPUTS[key] = prepare_clip(path, calibration, split, estimator, seed, SlamNoise(scale=slam_scale),
+                                    max_frames=max_frames)
+    return _INPUTS[key]
+
+
+def _evaluate_clips_job(job):
+    """Clips x candidate settings, every method: the worker of :class:`ClipEvaluator` (top level,
+    for processes). Returns, per candidate, the list of per-clip results."""
+    paths, calibration, split, estimator, seed, methods, candidates, threads, max_frames, slam_scale, keep = job
+    import torch
+    from ego_msgs_py.fisheye import FisheyeCamera
+
+    torch.set_num_threads(threads)
+    camera = FisheyeCamera.from_file(calibration)
+    priors = Priors()
+    per_candidate = [[] for _ in candidates]
+    for path in paths:
+        inputs = _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale)
+        if inputs is None:
+            continue
+        for results, settings in zip(per_candidate, candidates):
+            predictions, metrics, timings, scored, scales = {}, {}, {}, {}, {}
+            for method in methods:
+                world, timing, scale = run_method(method, inputs, camera, settings, priors)
+                metrics[method], scored[method] = clip_metrics(world, inputs)
+                timings[method] = timing
+                if scale is not None:
+                    scales[method] = float(scale[-1])
+                if keep:
+                    predictions[method] = world.astype(np.float32)
+            result = {"name": inputs.name, "path": path, "split": inputs.split, "frames": len(inputs.gt_global),
+                      "metrics": metrics, "frames_scored": scored, "timings": timings, "final_scale": scales,
+                      "estimator_ms_per_frame": inputs.estimator_ms_per_frame,
+                      "slam_tracked_fraction": float(np.isfinite(inputs.slam).all(axis=(1, 2)).mean())}
+            if keep:
+                result["predictions"], result["gt_global"] = predictions, inputs.gt_global.astype(np.float32)
+            results.append(result)
+    return per_candidate
+
+
+class ClipEvaluator:
+    """Runs methods on the clips of a split with ``jobs`` worker processes (each clip within one
+    worker, so results do not depend on ``jobs``)."""
+
+    def __init__(self, files, calibration, split="all", estimator="oracle", seed=0, jobs=1, max_frames=None,
+                 slam_scale=1.0):
+        self.files, self.calibration, self.split = [str(f) for f in files], str(calibration), split
+        self.estimator, self.seed, self.jobs, self.max_frames = estimator, seed, max(1, jobs), max_frames
+        self.slam_scale = slam_scale
+        self.threads = 1  # per worker: results do not depend on jobs (thread count changes float sums)
+        self.pool = ProcessPoolExecutor(max_workers=self.jobs) if self.jobs > 1 else None
+        self.groups = [self.files[i::self.jobs] for i in range(self.jobs)]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.pool is not None:
+            self.pool.shutdown()
+
+    def run(self, methods, candidates, keep_predictions=False):
+        """Per candidate settings: the per-clip results, in file order."""
+        jobs = [(group, self.calibration, self.split, self.estimator, self.seed, tuple(methods), list(candidates),
+                 self.threads, self.max_frames, self.slam_scale, keep_predictions) for group in self.groups if group]
+        outputs = list(self.pool.map(_evaluate_clips_job, jobs) if self.pool else map(_evaluate_clips_job, jobs))
+        order = {path: i for i, path in enumerate(self.files)}
+        merged = []
+        for c in range(len(candidates)):
+            results = sorted((r for output in outputs for r in output[c]), key=lambda r: order[r["path"]])
+            if not results:
+                raise ValueError(f"none of the {len(self.files)} mocap files belongs to the {self.split} split")
+            merged.append(results)
+        return merged
+
+
+def aggregate(results, methods):
+    """Frame-weighted mean of each metric over clips."""
+    table = {}
+    for method in methods:
+        weights = np.array([r["frames_scored"][method] for r in results], dtype=np.float64)
+        table[method] = {key: float(np.average([r["metrics"][method][key] for r in results], weights=weights))
+                         for key in METRIC_KEYS}
+    return table
+
+
+def tuning_objective(table, method="ours"):
+    """What tuning minimises: the mean of the three MPJPEs (mm)."""
+    row = table[method]
+    return (row["global_mpjpe_mm"] + row["pa_mpjpe_mm"] + row["ba_mpjpe_mm"]) / 3.0
+
+
+# --------------------------------------------------------------------------------- report
+
+def build_report(results, methods, calibration, estimator, settings, seed, slam_scale=1.0):
+    table = aggregate(results, methods)
+    segment_ms = [ms for r in results for ms in r["timings"].get("ours", [])]
+    report = {
+        "frames": int(sum(r["frames"] for r in results)),
+        "clips": [r["name"] for r in results],
+        "calibration": str(calibration),
+        "methods": table,
+        "estimator": estimator,
+        "timing": {
+            "optimizer_ms_per_segment": float(np.median(segment_ms)) if segment_ms else None,
+            "estimator_ms_per_frame": float(np.average([r["estimator_ms_per_frame"] for r in results],
+                                                       weights=[r["frames"] for r in results])),
+        },
+        "settings": settings_to_dict(settings),
+        "seed": seed,
+        "slam_scale": slam_scale,
+        "per_clip": {r["name"]: {"split": r["split"], "frames": r["frames"], "metrics": r["metrics"],
+                                 "slam_tracked_fraction": r["slam_tracked_fraction"],
+                                 **({"final_scale": r["final_scale"]} if r["final_scale"] else {})}
+                     for r in results},
+    }
+    if settings.optimizer.scale_mode == "body" and "ours" in table:
+        # The body's estimate of metres per odometry unit at each clip's end, against the truth.
+        errors = [100.0 * abs(r["final_scale"]["ours"] * slam_scale - 1.0) for r in results]
+        estimated = [e for e, r in zip(errors, results) if r["final_scale"]["ours"] != 1.0 or slam_scale == 1.0]
+        report["scale_from_body"] = {
+            "true_scale": 1.0 / slam_scale,
+            "clips_with_an_estimate": len(estimated), "clips": len(results),
+            "median_error_percent": float(np.median(estimated)) if estimated else None,
+            "max_error_percent": float(np.max(estimated)) if estimated else None}
+    if "slam" in table and "ours" in table:
+        report["ours_vs_slam_percent"] = {
+            key: 100.0 * (table["ours"][key] / table["slam"][key] - 1.0) for key in METRIC_KEYS}
+    return report
+
+
+def markdown_table(report):
+    """The report as Markdown: methods x metrics, with the paper's figures beside ours."""
+    lines = [f"Benchmark: {len(report['clips'])} clips, {report['frames']} frames, estimator: "
+             f"{report['estimator']}, calibration: {Path(report['calibration']).name}", "",
+             "| method | Global MPJPE (mm) | PA-MPJPE (mm) | BA-MPJPE (mm) | accel. error (m/s²) | foot skate (mm/frame) "
+             "| paper Global / PA / BA |",
+             "|---|---|---|---|---|---|---|"]
+    for method, row in report["methods"].items():
+        paper = PAPER_ROWS.get(method)
+        lines.append(f"| {LABELS.get(method, method)} | {row['global_mpjpe_mm']:.1f} | {row['pa_mpjpe_mm']:.1f} | "
+                     f"{row['ba_mpjpe_mm']:.1f} | {row['accel_error_mm_s2'] / 1000.0:.2f} | {row['foot_skate_mm']:.1f} | "
+                     + (" / ".join(f"{v:g}" for v in paper) if paper else "–") + " |")
+    if "ours_vs_slam_percent" in report:
+        change = report["ours_vs_slam_percent"]
+        lines += ["", "Ours against +SLAM: " + ", ".join(
+            f"{key.replace('_mm_s2', '').replace('_mm', '')} {value:+.1f} %" for key, value in change.items())
+            + " (paper: Global −15.7 %, PA −19.8 %, BA −16.6 %)."]
+    timing = report["timing"]
+    if timing.get("optimizer_ms_per_segment") is not None:
+        lines += ["", f"Optimiser: {timing['optimizer_ms_per_segment']:.1f} ms per segment (median, local + global; "
+                      "`egomocap bench` gives the figure on an idle machine)."]
+    return "\n".join(lines) + "\n"
+
+
+def per_frame_errors(prediction, gt):
+    """Per-frame mean joint error (mm) after the Global-MPJPE alignment."""
+    finite = np.isfinite(prediction).all(axis=(1, 2))
+    errors = np.full(len(gt), np.nan)
+    aligned = globally_aligned(prediction[finite], gt[finite], GLOBAL_WINDOW)
+    errors[finite] = 1000.0 * np.linalg.norm(aligned - gt[finite], axis=-1).mean(-1)
+    return errors
+
+
+def write_outputs(report, results, out, save_predictions=None):
+    from egomocap.plots import error_over_time, trajectory_with_skeletons
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
+    markdown = out.with_suffix(".md")
+    markdown.write_text(markdown_table(report))
+    longest = max(results, key=lambda r: r["frames"])
+    shown = [m for m in ("slam", "slam_smooth", "ours") if m in longest["predictions"]]
+    error_over_time({LABELS[m]: per_frame_errors(longest["predictions"][m], longest["gt_global"]) for m in shown},
+                    FPS, out.with_name(out.stem + "_error_over_time.png"),
+                    title=f"{longest['name']}: per-frame joint error after the Global-MPJPE alignment")
+    aligned = {LABELS[m]: _aligned_or_nan(longest["predictions"][m], longest["gt_global"]) for m in shown}
+    trajectory_with_skeletons(longest["gt_global"], aligned, out.with_name(out.stem + "_trajectory.png"),
+                              title=f"{longest['name']}: global skeletons (aligned per 100 frames)")
+    if save_predictions:
+        folder = Path(save_predictions)
+        folder.mkdir(parents=True, exist_ok=True)
+        for r in results:
+            np.savez_compressed(folder / f"{r['name']}.npz", gt_global=r["gt_global"], **r["predictions"])
+    return markdown
+
+
+def _aligned_or_nan(prediction, gt):
+    finite = np.isfinite(prediction).all(axis=(1, 2))
+    out = np.full_like(gt, np.nan, dtype=np.float64)
+    out[finite] = globally_aligned(prediction[finite], gt[finite], GLOBAL_WINDOW)
+    return out
+
+
+# --------------------------------------------------------------------------------- tuning
+
+TUNED_WEIGHTS = {"local_weights": ("reprojection", "smooth", "bone", "continuity"),
+                 "global_weights": ("smooth", "bone", "continuity")}
+WEIGHT_FACTORS = (0.25, 0.5, 2.0, 4.0)
+ITERATIONS = (3, 4, 6)
+SMOOTH_SIGMAS = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
+SINGLE_WEIGHT_FACTORS = (0.01, 0.1, 0.3, 3.0, 10.0, 100.0)
+
+
+def _with_weight(settings, stage, name, value):
+    weights = replace(getattr(settings.optimizer, stage), **{name: value})
+    return replace(settings, optimizer=replace(settings.optimizer, **{stage: weights}))
+
+
+def tune(evaluator, start=None, sweeps=2, progress=print):
+    """Coordinate search of the settings on the evaluator's clips (the val split): the weights of
+    "ours" and its LBFGS iterations by the mean of the three MPJPEs, then the smoothing sigma of
+    "+SLAM+Smooth", the conventional reprojection weight and the GMM weight, each for its own
+    method. Returns (settings, record of every candidate tried)."""
+    settings = start or default_settings()
+    record = []
+
+    def best_of(method, candidates, labels, current, current_score):
+        scores = [tuning_objective(aggregate(r, [method]), method) for r in evaluator.run([method], candidates)]
+        for label, score in zip(labels, scores):
+            record.append({"method": method, "candidate": label, "objective_mm": round(score, 3)})
+        best = int(np.argmin(scores))
+        if scores[best] < current_score:
+            progress(f"tune {method}: {labels[best]} -> {scores[best]:.2f} mm (was {current_score:.2f})")
+            return candidates[best], scores[best]
+        return current, current_score
+
+    results = evaluator.run(["ours"], [settings])[0]
+    score = tuning_objective(aggregate(results, ["ours"]))
+    record.append({"method": "ours", "candidate": "start", "objective_mm": round(score, 3)})
+    progress(f"tune ours: start {score:.2f} mm")
+    for _ in range(sweeps):
+        for stage, names in TUNED_WEIGHTS.items():
+            for name in names:
+                value = getattr(getattr(settings.optimizer, stage), name)
+                values = [value * f for f in WEIGHT_FACTORS]
+                settings, score = best_of("ours", [_with_weight(settings, stage, name, v) for v in values],
+                                          [f"{stage}.{name}={v:g}" for v in values], settings, score)
+        values = [i for i in ITERATIONS if i != settings.optimizer.iterations]
+        settings, score = best_of("ours", [replace(settings, optimizer=replace(settings.optimizer, iterations=i))
+                                           for i in values], [f"iterations={i}" for i in values], settings, score)
+    single = (("slam_smooth", "smooth_sigma_frames", lambda v: SMOOTH_SIGMAS),
+              ("conventional_reproj", "conventional_reprojection_weight",
+               lambda v: [v * f for f in SINGLE_WEIGHT_FACTORS]),
+              ("gmm_prior", "gmm_prior_weight", lambda v: [v * f for f in SINGLE_WEIGHT_FACTORS]))
+    for method, field_name, grid in single:
+        current = getattr(settings, field_name)
+        current_score = tuning_objective(aggregate(evaluator.run([method], [settings])[0], [method]), method)
+        values = [v for v in grid(current) if v != current]
+        settings, _ = best_of(method, [replace(settings, **{field_name: v}) for v in values],
+                              [f"{field_name}={v:g}" for v in values], settings, current_score)
+    return settings, record
+
+
+# --------------------------------------------------------------------------------- commands
+
+def add_eval_commands(commands):
+    from egomocap.paths import default_calibration
+
+    for name in ("eval", "tune"):
+        helps = {"eval": "the offline benchmark: baselines, ours and ablations -> REPORT.json (+ .md, plots)",
+                 "tune": "choose the optimiser's weights on the val split -> settings JSON"}
+        parser = commands.add_parser(name, help=helps[name])
+        parser.add_argument("--mocap", nargs="+", required=True, help="mocap files or folders (BVH, ASF/AMC, AMP npy)")
+        parser.add_argument("--out", required=True, help="output JSON file")
+        parser.add_argument("--split", choices=SPLITS + ("all",), default="all" if name == "eval" else "val",
+                            help="only the clips of this split's performers (egomocap dataset's split)")
+        parser.add_argument("--calibration", default=None,
+                            help=f"fisheye calibration (default: {default_calibration(must_exist=False)})")
+        parser.add_argument("--estimator", default="oracle",
+                            help="oracle: ground-truth heatmaps with the documented noise of egomocap.oracle")
+        parser.add_argument("--seed", type=int, default=0)
+        parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")
+        parser.add_argument("--max-frames", type=int, default=None, help="at most N frames per clip (quick runs)")
+        if name == "eval":
+            parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
+            parser.add_argument("--save-predictions", metavar="DIR", help="one <clip>.npz per clip: gt_global + each method")
+            parser.add_argument("--settings", help="settings JSON from `egomocap tune` (default: the shipped ones)")
+            parser.add_argument("--slam-scale", type=float, default=1.0,
+                                help="monocular scale of the simulated SLAM (odometry units per metre)")
+            parser.add_argument("--scale-mode", choices=("metric", "body"), default="metric",
+                                help="take the odometry as metres, or estimate its scale from the body")
+            parser.set_defaults(run=_run_eval)
+        else:
+            parser.add_argument("--sweeps", type=int, default=2)
+            parser.set_defaults(run=_run_tune)
+
+
+def _common(args):
+    from egomocap.paths import default_calibration
+
+    calibration = args.calibration or default_calibration()
+    if not Path(calibration).is_file():
+        raise ValueError(f"calibration {calibration}: no such file")
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be at least 1 (got {args.jobs})")
+    files, split = select_clips(args.mocap, args.split)
+    return calibration, files, split
+
+
+def _run_eval(args):
+    calibration, files, split = _common(args)
+    settings = default_settings()
+    if args.settings:
+        try:
+            settings = settings_from_dict(json.loads(Path(args.settings).read_text())["settings"])
+        except (OSError, KeyError, TypeError, json.JSONDecodeError) as err:
+            raise ValueError(f"settings {args.settings}: not a settings file of `egomocap tune` ({err})") from None
+    if not args.slam_scale > 0:
+        raise ValueError(f"--slam-scale must be positive (got {args.slam_scale})")
+    settings = replace(settings, optimizer=replace(settings.optimizer, scale_mode=args.scale_mode))
+    methods = list(dict.fromkeys(args.methods))
+    with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames,
+                       args.slam_scale) as evaluator:
+        results = evaluator.run(methods, [settings], keep_predictions=True)[0]
+    report = build_report(results, methods, calibration, args.estimator, settings, args.seed, args.slam_scale)
+    markdown = write_outputs(report, results, args.out, args.save_predictions)
+    print(markdown.read_text(), end="")
+
+
+def _run_tune(args):
+    calibration, files, split = _common(args)
+    start = time.perf_counter()
+    with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames) as evaluator:
+        settings, record = tune(evaluator, sweeps=args.sweeps)
+        clips = sorted({r["name"] for r in evaluator.run(["slam"], [settings])[0]})
+    out = {"settings": settings_to_dict(settings), "tuned_on": {"split": split, "clips": clips},
+           "estimator": args.estimator, "seed": args.seed, "seconds": round(time.perf_counter() - start, 1),
+           "candidates": record}
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(json.dumps(out["settings"], indent=2))

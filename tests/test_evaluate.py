@@ -1,0 +1,107 @@
+"""`egomocap eval` and `egomocap tune` on real mocap: the report's contract, predictions that
+reproduce it, determinism, the smoothing baseline and bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from egomocap.cli import main
+from egomocap.evaluate import (METHODS, ClipEvaluator, Settings, default_settings, gaussian_smooth,
+                               settings_from_dict, settings_to_dict, tune)
+from egomocap.metrics import pose_metrics
+
+from shared_data import CALIBRATIONS, SHARED_DATA
+
+WALK = SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc"
+REPORT_METRICS = {"global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm"}
+
+
+def test_gaussian_smooth_keeps_constants_and_lines_and_nan_frames():
+    constant = np.ones((30, 15, 3))
+    np.testing.assert_allclose(gaussian_smooth(constant, 2.0), constant)
+    line = np.arange(30.0)[:, None, None] * np.ones((30, 15, 3))
+    np.testing.assert_allclose(gaussian_smooth(line, 2.0)[8:-8], line[8:-8], atol=1e-9)  # symmetric kernel
+    noisy = line + np.random.default_rng(0).normal(0, 1.0, line.shape)
+    assert np.abs(gaussian_smooth(noisy, 2.0) - line)[8:-8].mean() < 0.5 * np.abs(noisy - line)[8:-8].mean()
+    noisy[10] = np.nan
+    smoothed = gaussian_smooth(noisy, 2.0)
+    assert np.isnan(smoothed[10]).all() and np.isfinite(np.delete(smoothed, 10, axis=0)).all()
+    np.testing.assert_array_equal(gaussian_smooth(line, 0.0), line)
+
+
+@pytest.fixture(scope="module")
+def report_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    args = ["eval", "--mocap", str(WALK), "--out", str(out / "REPORT.json"), "--max-frames", "40",
+            "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "1", "--save-predictions", str(out / "pred")]
+    assert main(args) == 0
+    return out
+
+
+def test_report_has_the_contract_fields_and_every_method(report_dir):
+    report = json.loads((report_dir / "REPORT.json").read_text())
+    assert report["frames"] == 40 and report["clips"] == ["cmu_asfamc_02_01"]
+    assert report["estimator"] == "oracle" and report["calibration"].endswith("mo2cap2_rig_fisheye.json")
+    assert list(report["methods"]) == list(METHODS)
+    for row in report["methods"].values():
+        assert set(row) == REPORT_METRICS and all(np.isfinite(v) and v >= 0 for v in row.values())
+    assert report["timing"]["optimizer_ms_per_segment"] > 0 and report["timing"]["estimator_ms_per_frame"] > 0
+    assert settings_from_dict(report["settings"]) == default_settings()
+    table = (report_dir / "REPORT.md").read_text()
+    assert "| +SLAM |" in table and "| Ours |" in table and "conventional reprojection" in table
+    for picture in ("REPORT_error_over_time.png", "REPORT_trajectory.png"):
+        assert (report_dir / picture).stat().st_size > 10_000
+
+
+def test_saved_predictions_reproduce_the_report(report_dir):
+    report = json.loads((report_dir / "REPORT.json").read_text())
+    saved = np.load(report_dir / "pred" / "cmu_asfamc_02_01.npz")
+    assert set(saved.files) == {"gt_global", *METHODS}
+    assert saved["gt_global"].shape == (40, 15, 3)
+    for method in METHODS:
+        recomputed = pose_metrics(saved[method].astype(np.float64), saved["gt_global"].astype(np.float64), 25.0)
+        for key, value in recomputed.items():
+            assert value == pytest.approx(report["methods"][method][key], rel=1e-3, abs=1e-3), (method, key)
+
+
+def test_ours_beats_the_slam_baseline_on_the_walk(report_dir):
+    methods = json.loads((report_dir / "REPORT.json").read_text())["methods"]
+    for key in ("global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm"):
+        assert methods["ours"][key] < methods["slam"][key], key
+
+
+def test_same_inputs_give_the_same_report(report_dir, tmp_path):
+    args = ["eval", "--mocap", str(WALK), "--out", str(tmp_path / "again.json"), "--max-frames", "40",
+            "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "2", "--methods", "slam", "ours", "no_prior"]
+    assert main(args) == 0
+    first = json.loads((report_dir / "REPORT.json").read_text())["methods"]
+    again = json.loads((tmp_path / "again.json").read_text())["methods"]
+    for method in again:
+        assert again[method] == first[method]  # also with worker processes
+
+
+def test_tuning_moves_the_weights_only_when_it_helps(tmp_path):
+    start = default_settings()
+    with ClipEvaluator([WALK], CALIBRATIONS["mo2cap2"], max_frames=20) as evaluator:
+        tuned, record = tune(evaluator, start=start, sweeps=1, progress=lambda line: None)
+    objectives = [r["objective_mm"] for r in record if r["method"] == "ours"]
+    assert record[0]["candidate"] == "start"
+    assert min(objectives) <= objectives[0]
+    assert isinstance(tuned, Settings)
+    assert settings_from_dict(json.loads(json.dumps(settings_to_dict(tuned)))) == tuned
+
+
+def test_bad_input_is_one_line_naming_it(tmp_path, capsys):
+    out = str(tmp_path / "r.json")
+    assert main(["eval", "--mocap", str(tmp_path / "missing.bvh"), "--out", out]) == 2
+    assert "missing.bvh" in capsys.readouterr().err
+    assert main(["eval", "--mocap", str(WALK), "--out", out, "--calibration", str(tmp_path / "none.json")]) == 2
+    assert "none.json" in capsys.readouterr().err
+    assert main(["eval", "--mocap", str(WALK), "--out", out, "--split", "val",
+                 "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 2
+    assert "val split" in capsys.readouterr().err
+    assert main(["eval", "--mocap", str(WALK), "--out", out, "--estimator", "mystery.onnx",
+                 "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 2
+    err = capsys.readouterr().err
+    assert "mystery.onnx" in err and len(err.strip().splitlines()) == 1
