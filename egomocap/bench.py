@@ -110,12 +110,14 @@ def run_bench(calibration, repeats=9):
 def add_bench_command(commands):
     parser = commands.add_parser("bench", help="performance benchmarks (medians) -> BENCH.json")
     parser.add_argument("--out", required=True, help="output JSON file")
-    parser.add_argument("--calibration", required=True, help="fisheye calibration for the renderer figure")
+    parser.add_argument("--calibration", help="fisheye calibration (default: the Mo2Cap2 rig's in the shared data)")
     parser.add_argument("--repeats", type=int, default=9)
     parser.set_defaults(run=_run_bench)
 
 
 def _run_bench(args):
-    figures = run_bench(args.calibration, args.repeats)
+    from egomocap.paths import default_calibration
+
+    figures = run_bench(args.calibration or default_calibration(), args.repeats)
     Path(args.out).write_text(json.dumps(figures, indent=2))
     print(json.dumps(figures, indent=2))

@@ -30,6 +30,7 @@ import numpy as np
 import ego_global_optimizer
 from ego_msgs_py.transforms import apply_transform
 from egomocap.dataset import FPS, SPLITS, egocentric_clip, slam_seed, split_of
+from egomocap.headcam import HeadCamera
 from egomocap.metrics import GLOBAL_WINDOW, globally_aligned, pose_metrics
 from egomocap.slam_sim import SlamNoise, simulate_slam
 
@@ -58,10 +59,10 @@ class Settings:
     """Everything the tuning chooses: the optimiser's config, the smoothing baseline's sigma and
     the single weights of two ablations whose terms have other units."""
 
-    optimizer: object = None                 # OptimizerConfig; None: the shipped defaults
-    smooth_sigma_frames: float = 2.0
-    conventional_reprojection_weight: float = 1e-4
-    gmm_prior_weight: float = 0.1
+    optimizer: object = None                 # OptimizerConfig
+    smooth_sigma_frames: float = 1.5         # these three: `egomocap tune` on the val split, as the weights
+    conventional_reprojection_weight: float = 0.01
+    gmm_prior_weight: float = 0.3
 
 
 def default_settings():
@@ -108,7 +109,7 @@ def select_clips(mocap_paths, split="all"):
     files = find_mocap_files(mocap_paths)
     if not files:
         raise ValueError(f"no mocap files (.bvh, .amc, AMP .npy) under {', '.join(map(str, mocap_paths))}")
-    return files, split
+    return files
 
 
 def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, slam_noise=SlamNoise(),
@@ -130,7 +131,6 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
     camera = FisheyeCamera.from_file(calibration)
     renderer = FisheyeRenderer(camera)
     start = time.perf_counter()
-    from egomocap.headcam import HeadCamera
     visible, in_circle = sequence_visibility(renderer, local, HeadCamera().camera_from_head(), cam_to_world,
                                              clip.name, seed)
     estimate = oracle_estimates(local, visible, in_circle, camera, seed=seed, name=clip.name)
@@ -161,7 +161,7 @@ def gaussian_smooth(sequence, sigma):
     return out
 
 
-def slam_baseline(inputs, scale_mode="metric"):
+def slam_baseline(inputs, scale_mode="metric", scale_noise_m=0.08):
     """Per-frame estimates moved to the world by the SLAM pose (filled where not tracked, as the
     optimiser fills them). With ``scale_mode="body"`` the odometry is scaled by the body's
     estimate over the whole clip (offline, which favours the baseline over the causal estimate
@@ -171,7 +171,7 @@ def slam_baseline(inputs, scale_mode="metric"):
 
     slam = inputs.slam.copy()
     if scale_mode == "body":
-        slam[:, :3, 3] *= estimate_scale(inputs.local_init, inputs.slam) or 1.0
+        slam[:, :3, 3] *= estimate_scale(inputs.local_init, inputs.slam, noise_m=scale_noise_m) or 1.0
     poses, _ = fill_camera_poses(slam)
     return apply_transform(poses, inputs.local_init)
 
@@ -224,9 +224,10 @@ def run_method(method, inputs, camera, settings, priors):
 
     scale_mode = settings.optimizer.scale_mode
     if method == "slam":
-        return slam_baseline(inputs, scale_mode), [], None
+        return slam_baseline(inputs, scale_mode, settings.optimizer.scale_noise_m), [], None
     if method == "slam_smooth":
-        return gaussian_smooth(slam_baseline(inputs, scale_mode), settings.smooth_sigma_frames), [], None
+        return (gaussian_smooth(slam_baseline(inputs, scale_mode, settings.optimizer.scale_noise_m),
+                                settings.smooth_sigma_frames), [], None)
     config, local_prior, global_prior = method_setup(method, settings, priors)
     result = optimize_sequence(camera, local_prior, global_prior, inputs.heatmaps, inputs.local_init,
                                inputs.slam, config)
@@ -417,14 +418,21 @@ def write_outputs(report, results, out, save_predictions=None):
     out.write_text(json.dumps(report, indent=2))
     markdown = out.with_suffix(".md")
     markdown.write_text(markdown_table(report))
-    longest = max(results, key=lambda r: r["frames"])
-    shown = [m for m in ("slam", "slam_smooth", "ours") if m in longest["predictions"]]
-    error_over_time({LABELS[m]: per_frame_errors(longest["predictions"][m], longest["gt_global"]) for m in shown},
+    # The pictures show the clip whose wearer travels farthest: the global trajectory says most there.
+    shown_clip = max(results, key=lambda r: float(np.linalg.norm(np.diff(r["gt_global"][:, 0, :2], axis=0), axis=-1).sum()))
+    shown = [m for m in ("slam", "slam_smooth", "ours") if m in shown_clip["predictions"]]
+    error_over_time({LABELS[m]: per_frame_errors(shown_clip["predictions"][m], shown_clip["gt_global"]) for m in shown},
                     FPS, out.with_name(out.stem + "_error_over_time.png"),
-                    title=f"{longest['name']}: per-frame joint error after the Global-MPJPE alignment")
-    aligned = {LABELS[m]: _aligned_or_nan(longest["predictions"][m], longest["gt_global"]) for m in shown}
-    trajectory_with_skeletons(longest["gt_global"], aligned, out.with_name(out.stem + "_trajectory.png"),
-                              title=f"{longest['name']}: global skeletons (aligned per 100 frames)")
+                    title=f"{shown_clip['name']}: per-frame joint error after the Global-MPJPE alignment")
+    gt = shown_clip["gt_global"]
+    # Skeletons of one Global-MPJPE window (4 s), the one the wearer travels farthest in: readable.
+    step = np.linalg.norm(np.diff(gt[:, 0, :2], axis=0), axis=-1)
+    start = max(range(0, max(1, len(gt) - GLOBAL_WINDOW + 1), 25), key=lambda s: step[s:s + GLOBAL_WINDOW].sum())
+    window = slice(start, start + GLOBAL_WINDOW)
+    aligned = {LABELS[m]: _aligned_or_nan(shown_clip["predictions"][m][window], gt[window]) for m in shown}
+    trajectory_with_skeletons(gt[window], aligned, out.with_name(out.stem + "_trajectory.png"), every=10,
+                              title=f"{shown_clip['name']}, {start / FPS:.0f}-{(start + len(gt[window])) / FPS:.0f} s: "
+                                    "global skeletons every 0.4 s (aligned)")
     if save_predictions:
         folder = Path(save_predictions)
         folder.mkdir(parents=True, exist_ok=True)
@@ -531,6 +539,8 @@ def add_eval_commands(commands):
             parser.set_defaults(run=_run_eval)
         else:
             parser.add_argument("--sweeps", type=int, default=2)
+            parser.add_argument("--start", help="settings JSON of an earlier `egomocap tune` to start from "
+                                                "(default: the shipped settings)")
             parser.set_defaults(run=_run_tune)
 
 
@@ -542,18 +552,22 @@ def _common(args):
         raise ValueError(f"calibration {calibration}: no such file")
     if args.jobs < 1:
         raise ValueError(f"--jobs must be at least 1 (got {args.jobs})")
-    files, split = select_clips(args.mocap, args.split)
-    return calibration, files, split
+    return calibration, select_clips(args.mocap, args.split), args.split
+
+
+def load_settings(path):
+    """The settings of an `egomocap tune` output file, or the shipped ones for None."""
+    if path is None:
+        return default_settings()
+    try:
+        return settings_from_dict(json.loads(Path(path).read_text())["settings"])
+    except (OSError, KeyError, TypeError, json.JSONDecodeError) as err:
+        raise ValueError(f"settings {path}: not a settings file of `egomocap tune` ({err})") from None
 
 
 def _run_eval(args):
     calibration, files, split = _common(args)
-    settings = default_settings()
-    if args.settings:
-        try:
-            settings = settings_from_dict(json.loads(Path(args.settings).read_text())["settings"])
-        except (OSError, KeyError, TypeError, json.JSONDecodeError) as err:
-            raise ValueError(f"settings {args.settings}: not a settings file of `egomocap tune` ({err})") from None
+    settings = load_settings(args.settings)
     if not args.slam_scale > 0:
         raise ValueError(f"--slam-scale must be positive (got {args.slam_scale})")
     settings = replace(settings, optimizer=replace(settings.optimizer, scale_mode=args.scale_mode))
@@ -570,7 +584,7 @@ def _run_tune(args):
     calibration, files, split = _common(args)
     start = time.perf_counter()
     with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames) as evaluator:
-        settings, record = tune(evaluator, sweeps=args.sweeps)
+        settings, record = tune(evaluator, start=load_settings(args.start), sweeps=args.sweeps)
         clips = sorted({r["name"] for r in evaluator.run(["slam"], [settings])[0]})
     out = {"settings": settings_to_dict(settings), "tuned_on": {"split": split, "clips": clips},
            "estimator": args.estimator, "seed": args.seed, "seconds": round(time.perf_counter() - start, 1),

@@ -15,6 +15,7 @@ the network: the heatmap is drawn at the noisy peak and the pose is unprojected 
 peak.
 """
 
+import warnings
 import zlib
 from dataclasses import dataclass
 
@@ -188,11 +189,15 @@ def sequence_visibility(renderer, sequence_local, camera_from_head, cam_to_world
     ``renderer`` (a FisheyeRenderer)."""
     shape, appearance = sequence_look(seed, name, cam_to_world)
     labels = []
-    for index, (joints, world) in enumerate(zip(sequence_local, cam_to_world)):
-        try:
-            labels.append(renderer.joint_visibility(joints, camera_from_head, world, frame_rng(seed, name, index),
-                                                    appearance=appearance, shape=shape))
-        except ValueError as err:
-            raise ValueError(f"{name}: frame {index}: {err}") from None
+    with warnings.catch_warnings():
+        # "the camera lies inside the wearer's hand; not drawn" concerns images; no image is drawn here.
+        warnings.filterwarnings("ignore", message="the camera lies inside", category=UserWarning)
+        for index, (joints, world) in enumerate(zip(sequence_local, cam_to_world)):
+            try:
+                labels.append(renderer.joint_visibility(joints, camera_from_head, world,
+                                                        frame_rng(seed, name, index), appearance=appearance,
+                                                        shape=shape))
+            except ValueError as err:
+                raise ValueError(f"{name}: frame {index}: {err}") from None
     visible, in_circle = (np.array(column, dtype=bool).reshape(-1, NUM_JOINTS) for column in zip(*labels))
     return visible, in_circle

@@ -44,4 +44,7 @@ def test_bench_writes_its_figures(tmp_path):
     assert result.returncode == 0, result.stderr
     figures = json.loads((tmp_path / "bench.json").read_text())
     assert figures["renderer_fps"] > 0 and figures["prior_window_ms"] > 0
+    # The paper's configuration (latent 2048, 25 LBFGS iterations) does far more arithmetic.
+    assert 0 < figures["optimizer_ms_per_segment"] < figures["paper_config_ms_per_segment"]
+    assert figures["paper_to_default_ratio"] > 1
     assert figures["machine"]["cores"] >= 1 and figures["machine"]["cpu"]

@@ -1,7 +1,8 @@
 """ROS 2 node of the global optimiser: declares its parameters, logs them and spins.
 
-Segment buffering and the optimisation arrive with the optimisation and node-graph issues; until
-then this node only shows its configuration.
+The optimisation it will run is the ROS-free library ``optimizer.py`` (``SequenceOptimizer``:
+frames in, per-frame results out); wiring it to the topics lands with the node-graph issue, and
+until then this node only shows its configuration.
 """
 
 import sys

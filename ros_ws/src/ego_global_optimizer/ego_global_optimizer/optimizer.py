@@ -67,9 +67,10 @@ class StageWeights:
     prior: float = 0.0  # GMM negative log-likelihood, ``variable="joints"`` with a GMM prior only
 
 
-# Tuned on the val split (`egomocap tune`; README "Optimisation"): the weights the report records.
-DEFAULT_LOCAL_WEIGHTS = StageWeights(reprojection=0.01, pose=1.0, smooth=4.0, bone=4.0, continuity=4.0)
-DEFAULT_GLOBAL_WEIGHTS = StageWeights(pose=1.0, smooth=4.0, bone=4.0, continuity=4.0)
+# Tuned on the val split by `egomocap tune` (README "Optimisation and benchmark"), E_J's weight
+# fixed at 1 as the unit; the benchmark report records them.
+DEFAULT_LOCAL_WEIGHTS = StageWeights(reprojection=0.16, pose=1.0, smooth=8.0, bone=8.0, continuity=0.0625)
+DEFAULT_GLOBAL_WEIGHTS = StageWeights(pose=1.0, smooth=16.0, bone=4.0, continuity=0.015625)
 
 
 @dataclass(frozen=True)
@@ -82,8 +83,11 @@ class OptimizerConfig:
     global_stage: bool = True
     variable: str = "latent"          # latent | joints
     reprojection: str = "heatmap"     # heatmap | joints
-    iterations: int = 4               # LBFGS iterations per stage and segment
+    iterations: int = 3               # LBFGS iterations per stage and segment (tuned with the weights)
     scale_mode: str = "metric"        # metric (odometry in metres) | body (estimate the SLAM scale)
+    # The body scale estimator's toe noise: about 1.6x the estimator's per-axis toe error (scale.py);
+    # 8 cm suits the oracle estimator (README "Scale from the body").
+    scale_noise_m: float = 0.08
 
     def __post_init__(self):
         if self.segment_length != WINDOW:
@@ -375,7 +379,7 @@ class SequenceOptimizer:
         if self.config.scale_mode == "body":
             from .scale import BodyScaleEstimator
 
-            self.scale_estimator = BodyScaleEstimator()
+            self.scale_estimator = BodyScaleEstimator(noise_m=self.config.scale_noise_m)
 
     @property
     def frames_received(self):
