@@ -240,3 +240,20 @@ def test_bad_configurations_and_inputs_are_named(camera, priors):
     with pytest.raises(ValueError, match="cam_to_world"):
         optimiser.push(np.zeros((15, 64, 64)), np.ones((15, 3)), np.eye(3))
     assert StageWeights().pose == 1.0
+
+
+def test_body_scale_mode_takes_the_scale_of_monocular_odometry_from_the_walk(camera, priors):
+    """02_01 is a 2.9 s walk: SLAM at 0.4 units per metre (true scale 2.5 m per unit). The first
+    frames use 1 (not enough walking yet); once the estimate exists it is used, and it is near 2.5."""
+    from egomocap.slam_sim import SlamNoise, simulate_slam
+
+    _, local, cam_to_world = egocentric_clip(WALK)
+    rng = np.random.default_rng(3)
+    uv = camera.project(local.reshape(-1, 3)).reshape(-1, 15, 2) + rng.normal(0.0, 10.0, (len(local), 15, 2))
+    distance = np.linalg.norm(local, axis=-1) * (1.0 + rng.normal(0.0, 0.03, local.shape[:2]))
+    init = camera.unproject(uv.reshape(-1, 2), distance.ravel()).reshape(local.shape)
+    heatmaps = np.stack([MO2CAP2_CROP.gaussian_heatmaps(frame, 1.5) for frame in uv])
+    slam = simulate_slam(cam_to_world, 25.0, SlamNoise(scale=0.4), seed=0).cam_to_world
+    result = optimize_sequence(camera, *priors, heatmaps, init, slam, OptimizerConfig(scale_mode="body"))
+    assert result.scale[0] == 1.0
+    assert abs(result.scale[-1] / 2.5 - 1.0) < 0.15
