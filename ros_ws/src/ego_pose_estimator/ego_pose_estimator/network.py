@@ -1,0 +1,365 @@
+"""The egocentric pose estimator network (paper Sec. 3.1), ROS-free, plain torch.
+
+A 256x256 Mo2Cap2 crop of the fisheye frame (:data:`ego_msgs_py.crop.MO2CAP2_CROP`) goes in;
+15 joint heatmaps on the 64x64 grid over the crop and each joint's Euclidean distance from the
+camera (metres) come out. :func:`decode` turns them into an :class:`EstimatorOutput`: the local
+3D pose is each heatmap peak's viewing ray times its distance (Mo2Cap2's initial 3D pose).
+
+Architecture (:data:`DEFAULT_CONFIG`)
+-------------------------------------
+- Encoder: a 3x3 stride-2 stem (1/2), then one residual stage per entry of ``widths``, each
+  opening with a stride-2 basic block (two 3x3 conv + BN, 1x1 conv + BN shortcut, ReLU after the
+  sum) followed by ``blocks - 1`` stride-1 blocks: 1/4, 1/8, 1/16, 1/32 of the input for four stages.
+- Heatmap head: upsample + conv with skip connections (a light U-Net / FPN decoder) from the
+  deepest stage back to 1/4 = 64x64: per level a 1x1 conv + BN to the level's width at the coarse
+  resolution, nearest 2x upsampling, the sum with the encoder stage of that resolution (through a
+  1x1 conv + BN where widths differ), then a 3x3 conv + BN + ReLU; a final 1x1 conv gives the 15
+  heatmaps, linear (trained by regression on Gaussian targets; :func:`decode` floors them at 0).
+  Skips rather than a plain deconvolution stack because the 64x64 maps need the fine position that
+  the stride-32 features have lost, and because three 4x4 deconvolutions up to 64x64 cost 0.4 GMAC
+  even at 64 channels (4.3 GMAC for the last one alone at SimpleBaseline's 256), against 0.12
+  GMAC for this decoder.
+- Distance head: the deepest features, 1x1 conv + BN + ReLU to ``distance_channels``, pooled
+  to a coarse ``distance_grid`` x ``distance_grid`` grid (8x8 at 1/32: no pooling), flattened,
+  MLP (``distance_hidden``, ReLU) -> 15 distances, positive through softplus, the last bias set
+  so that an untrained net says ``distance_init`` metres. A joint's distance from a head-mounted
+  camera is a property of the whole posture (how far the arms reach, how bent the legs are), not
+  of the local appearance at the joint's pixel, so a per-joint distance map sampled at the peak
+  would have to encode the same global context in every cell; the pooled head does it once,
+  costs nothing at 64x64, and keeps decoding independent of the peak finder. Pooling to a coarse
+  grid rather than to 1x1 keeps where the body parts lie in the image, which constrains how far
+  along its ray each joint can be.
+
+Default size: 2.10 M parameters (8.5 MB as a float32 state dict), 0.52 GMAC per frame (stem 0.01,
+stages 0.39, decoder + heatmaps 0.12, distance head < 0.001).
+
+Measured (2-core x86 VM, torch 2.13 CPU, 2 threads, batch 1, :func:`inference_fps`: preprocessing
+~1.3 ms and decoding ~0.3 ms included; median of 7 interleaved runs of 60 frames; runs vary by
++-15 % on a shared machine): plain eval 88 frames/s, eval + channels-last 99, BN fused 102, fused +
+channels-last 110, fused + trace + freeze 112, fused + channels-last + trace + freeze 121;
+torch.compile on top of fused + channels-last gave +6 % after a 29 s compile, not worth a node
+start. ``torch.inference_mode`` and ``torch.no_grad`` timed the same. The default of
+:func:`prepare_for_inference` is fused + channels-last, eager: it stays a plain ``nn.Module``
+without TorchScript, which torch 2.13 deprecates; ``trace=True`` buys the last ~10 %.
+
+Inference: :func:`prepare_for_inference` (BN folded into the convolutions, channels-last,
+optionally traced + frozen), :func:`preprocess` (crop, INTER_AREA resize, normalisation),
+:func:`decode`, and :func:`inference_fps` for the end-to-end frame rate.
+
+Normalisation: fixed (x / 255 - 0.5) / 0.5, i.e. [-1, 1], the same for every channel. The encoder
+is ours and trained from scratch (no ImageNet-pretrained weights to match), and a grey (mono8)
+camera replicated to three channels stays grey after a channel-independent normalisation.
+"""
+
+import copy
+import math
+import statistics
+import time
+import warnings
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from ego_msgs_py.crop import MO2CAP2_CROP
+from ego_msgs_py.skeleton import NUM_JOINTS
+
+from .output import EstimatorOutput
+
+DEFAULT_CONFIG = {
+    "stem": 16,                    # stem channels (1/2 resolution)
+    "widths": (32, 64, 128, 256),  # one residual stage each, 1/4 ... 1/32
+    "blocks": (1, 2, 2, 1),        # residual blocks per stage
+    "decoder": (128, 64, 32),      # decoder widths at 1/16, 1/8, 1/4 (one fewer than stages)
+    "distance_channels": 32,
+    "distance_grid": 8,
+    "distance_hidden": 128,
+    "distance_init": 0.6,          # metres: softplus output of an untrained head
+    "input_size": 256,
+    "joints": NUM_JOINTS,
+}
+
+NORM_MEAN = 0.5  # on [0, 1] pixel values, every channel
+NORM_STD = 0.5
+
+
+class ConvBN(nn.Sequential):
+    """Conv2d (no bias) + BatchNorm2d (+ ReLU); :func:`fuse_batchnorm` folds the BN away."""
+
+    def __init__(self, cin, cout, kernel=3, stride=1, relu=True):
+        layers = [nn.Conv2d(cin, cout, kernel, stride, kernel // 2, bias=False), nn.BatchNorm2d(cout)]
+        if relu:
+            layers.append(nn.ReLU(inplace=True))
+        super().__init__(*layers)
+
+
+class BasicBlock(nn.Module):
+    """ResNet basic block: 3x3 conv-BN-ReLU, 3x3 conv-BN, + shortcut, ReLU."""
+
+    def __init__(self, cin, cout, stride=1):
+        super().__init__()
+        self.conv1 = ConvBN(cin, cout, 3, stride)
+        self.conv2 = ConvBN(cout, cout, 3, 1, relu=False)
+        self.shortcut = ConvBN(cin, cout, 1, stride, relu=False) if stride != 1 or cin != cout else nn.Identity()
+        self.relu = nn.ReLU(inplace=True)
+
+    def forward(self, x):
+        return self.relu(self.conv2(self.conv1(x)) + self.shortcut(x))
+
+
+class UpLevel(nn.Module):
+    """One decoder level: reduce at the coarse resolution, upsample 2x, add the skip, 3x3 conv."""
+
+    def __init__(self, cin, cskip, cout):
+        super().__init__()
+        self.reduce = ConvBN(cin, cout, 1, relu=False)
+        self.lateral = ConvBN(cskip, cout, 1, relu=False) if cskip != cout else nn.Identity()
+        self.smooth = ConvBN(cout, cout, 3)
+
+    def forward(self, x, skip):
+        x = F.interpolate(self.reduce(x), scale_factor=2.0, mode="nearest")
+        return self.smooth(x + self.lateral(skip))
+
+
+def check_config(config):
+    """The default config updated with ``config``; ValueError naming a bad entry."""
+    unknown = set(config or {}) - set(DEFAULT_CONFIG)
+    if unknown:
+        raise ValueError(f"unknown network config keys: {', '.join(sorted(unknown))}")
+    cfg = {**DEFAULT_CONFIG, **(config or {})}
+    widths, blocks, decoder = tuple(cfg["widths"]), tuple(cfg["blocks"]), tuple(cfg["decoder"])
+    if len(widths) not in (3, 4):
+        raise ValueError(f"widths must have 3 or 4 stages (down to 1/16 or 1/32), got {len(widths)}")
+    if len(blocks) != len(widths) or min(blocks) < 1:
+        raise ValueError(f"blocks must give at least 1 block for each of the {len(widths)} stages, got {blocks}")
+    if len(decoder) != len(widths) - 1:
+        raise ValueError(f"decoder must have {len(widths) - 1} widths (one per level up to 1/4), got {len(decoder)}")
+    if cfg["input_size"] % 2 ** (len(widths) + 1):
+        raise ValueError(f"input_size {cfg['input_size']} is not a multiple of {2 ** (len(widths) + 1)}")
+    if not cfg["distance_init"] > 0:
+        raise ValueError(f"distance_init must be positive, got {cfg['distance_init']}")
+    return {**cfg, "widths": widths, "blocks": blocks, "decoder": decoder}
+
+
+class EgoPoseNet(nn.Module):
+    """(B, 3, 256, 256) normalised crops -> heatmaps (B, 15, 64, 64), distances (B, 15) in metres."""
+
+    def __init__(self, config=None):
+        super().__init__()
+        self.config = check_config(config)
+        cfg = self.config
+        self.stem = ConvBN(3, cfg["stem"], 3, 2)
+        stages, cin = [], cfg["stem"]
+        for width, count in zip(cfg["widths"], cfg["blocks"]):
+            rest = (BasicBlock(width, width) for _ in range(count - 1))
+            stages.append(nn.Sequential(BasicBlock(cin, width, 2), *rest))
+            cin = width
+        self.stages = nn.ModuleList(stages)
+        levels = []
+        for skip, width in zip(reversed(cfg["widths"][:-1]), cfg["decoder"]):
+            levels.append(UpLevel(cin, skip, width))
+            cin = width
+        self.decoder = nn.ModuleList(levels)
+        self.heatmap = nn.Conv2d(cin, cfg["joints"], 1)
+
+        deep = cfg["widths"][-1]
+        deep_size = cfg["input_size"] // 2 ** (len(cfg["widths"]) + 1)
+        grid = min(cfg["distance_grid"], deep_size)
+        self.distance_reduce = ConvBN(deep, cfg["distance_channels"], 1)
+        self.distance_pool = nn.AdaptiveAvgPool2d(grid) if grid != deep_size else nn.Identity()
+        self.distance_mlp = nn.Sequential(
+            nn.Linear(cfg["distance_channels"] * grid * grid, cfg["distance_hidden"]), nn.ReLU(inplace=True),
+            nn.Linear(cfg["distance_hidden"], cfg["joints"]))
+        self._init_weights()
+
+    def _init_weights(self):
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+            elif isinstance(m, nn.BatchNorm2d):
+                nn.init.ones_(m.weight)
+                nn.init.zeros_(m.bias)
+        for block in self.modules():  # zero-init the last BN of each residual branch (identity at start)
+            if isinstance(block, BasicBlock):
+                nn.init.zeros_(block.conv2[1].weight)
+        nn.init.normal_(self.heatmap.weight, std=1e-3)
+        nn.init.zeros_(self.heatmap.bias)
+        last = self.distance_mlp[-1]
+        nn.init.normal_(last.weight, std=1e-3)
+        nn.init.constant_(last.bias, math.log(math.expm1(self.config["distance_init"])))  # softplus^-1
+
+    def forward(self, x):
+        x = self.stem(x)
+        skips = []
+        for stage in self.stages:
+            x = stage(x)
+            skips.append(x)
+        deep = x
+        for level, skip in zip(self.decoder, reversed(skips[:-1])):
+            x = level(x, skip)
+        heatmaps = self.heatmap(x)
+        d = self.distance_pool(self.distance_reduce(deep))
+        distances = F.softplus(self.distance_mlp(torch.flatten(d, 1)))
+        return heatmaps, distances
+
+
+def parameter_count(model):
+    return sum(p.numel() for p in model.parameters())
+
+
+def state_dict_bytes(model):
+    """Size of the float32 state dict as torch.save writes it."""
+    import io
+
+    buffer = io.BytesIO()
+    torch.save(model.state_dict(), buffer)
+    return buffer.tell()
+
+
+# ------------------------------------------------------------------------------------ inference
+
+def fuse_batchnorm(model):
+    """An eval-mode copy of ``model`` with every BatchNorm folded into the convolution before it."""
+    fused = copy.deepcopy(model).eval()
+    for module in fused.modules():
+        if isinstance(module, ConvBN) and isinstance(module[1], nn.BatchNorm2d):
+            module[0] = fuse_conv_bn_eval(module[0], module[1])
+            module[1] = nn.Identity()
+    return fused
+
+
+def prepare_for_inference(model, fuse=True, channels_last=True, trace=False):
+    """An eval-mode copy of ``model`` for live use: BN folded (``fuse``), channels-last weights,
+    and optionally traced + frozen with TorchScript (``trace``). Gradients are off."""
+    ready = fuse_batchnorm(model) if fuse else copy.deepcopy(model).eval()
+    for p in ready.parameters():
+        p.requires_grad_(False)
+    if channels_last:
+        ready = ready.to(memory_format=torch.channels_last)
+    if trace:
+        size = ready.config["input_size"]
+        example = torch.zeros(1, 3, size, size)
+        if channels_last:
+            example = example.contiguous(memory_format=torch.channels_last)
+        with torch.no_grad(), warnings.catch_warnings():
+            # torch 2.13 marks TorchScript deprecated in favour of torch.compile, which measured
+            # only ~6 % faster here after a ~30 s compile at every start; trace + freeze still works.
+            warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.jit")
+            ready = torch.jit.freeze(torch.jit.trace(ready, example))
+    return ready
+
+
+def _as_batch(images, crop):
+    """Images as a list of (H, W, 3) RGB or (H, W) mono uint8 arrays; ValueError naming a bad one."""
+    if isinstance(images, np.ndarray):
+        if images.ndim == 4 or images.ndim == 3 and images.shape[1:] == (crop.image_height, crop.image_width):
+            batch = list(images)  # a stack of colour (B, H, W, C) or mono (B, H, W) images
+        elif images.ndim in (2, 3):
+            batch = [images]  # one image
+        else:
+            raise ValueError(f"images have shape {images.shape}, expected (B, H, W, 3), (H, W, 3) or (H, W)")
+    elif isinstance(images, (list, tuple)):
+        batch = list(images)
+    else:
+        raise ValueError(f"images must be a numpy array or a list of them, got a {type(images).__name__}")
+    if not batch:
+        raise ValueError("no images given")
+    out = []
+    for index, image in enumerate(batch):
+        name = f"image {index}"
+        if not isinstance(image, np.ndarray):
+            raise ValueError(f"{name} is a {type(image).__name__}, not a numpy array")
+        if image.dtype != np.uint8:
+            raise ValueError(f"{name} has dtype {image.dtype}, expected uint8")
+        if image.ndim == 3 and image.shape[-1] == 1:
+            image = image[..., 0]
+        if not (image.ndim == 2 or image.ndim == 3 and image.shape[-1] == 3):
+            raise ValueError(f"{name} has shape {image.shape}, expected (H, W, 3) RGB or (H, W) mono")
+        if image.shape[:2] != (crop.image_height, crop.image_width):
+            raise ValueError(f"{name} is {image.shape[1]}x{image.shape[0]} px, expected "
+                             f"{crop.image_width}x{crop.image_height}")
+        out.append(image)
+    return out
+
+
+def preprocess(images, crop=MO2CAP2_CROP):
+    """Full fisheye frames -> normalised network input (B, 3, S, S) float32, S = ``crop.input_size``.
+
+    ``images``: one (H, W, 3) uint8 RGB array, a (B, H, W, 3) stack, or a list of them, H x W the
+    crop geometry's image size (1024 x 1280); mono (H, W) images are replicated to three channels.
+    Each is cropped to the central ``crop_size`` square, resized with ``cv2.INTER_AREA`` (box
+    averaging: exact for the integer factor 4) and normalised to [-1, 1] ((x / 255 - 0.5) / 0.5).
+    The tensor is channels-last in memory (a view of the HWC array), which the channels-last
+    network reads without a copy. ValueError naming the problem for a wrong size, shape or dtype.
+    """
+    batch = _as_batch(images, crop)
+    size = crop.input_size
+    x0, y0 = crop.origin.astype(int)
+    resized = np.empty((len(batch), size, size, 3), dtype=np.uint8)
+    for index, image in enumerate(batch):
+        small = cv2.resize(image[y0:y0 + crop.crop_size, x0:x0 + crop.crop_size], (size, size),
+                           interpolation=cv2.INTER_AREA)
+        resized[index] = small[..., None] if small.ndim == 2 else small
+    scaled = resized.astype(np.float32)
+    scaled *= 1.0 / (255.0 * NORM_STD)
+    scaled -= NORM_MEAN / NORM_STD
+    return torch.from_numpy(scaled).permute(0, 3, 1, 2)
+
+
+def decode(heatmaps, distances, camera, crop=MO2CAP2_CROP):
+    """Network outputs -> :class:`EstimatorOutput`.
+
+    ``heatmaps`` (B, 15, 64, 64) and ``distances`` (B, 15) metres, tensors or arrays. Heatmaps are
+    floored at 0 (a linear head can dip below); each joint's peak (sub-cell, ``crop.heatmap_peaks``)
+    is unprojected along its viewing ray to its distance; confidence is the peak value. A joint
+    whose heatmap has no positive value (not found) gets confidence 0 and the optical axis ray (the
+    calibration's image centre, ``camera.cx, camera.cy``) times its distance, so the local pose is
+    always finite where the distance is.
+    """
+    maps = heatmaps.detach().cpu().numpy() if isinstance(heatmaps, torch.Tensor) else np.asarray(heatmaps)
+    dist = distances.detach().cpu().numpy() if isinstance(distances, torch.Tensor) else np.asarray(distances)
+    maps = np.maximum(maps.astype(np.float32, copy=False), 0.0)
+    if maps.ndim != 4 or maps.shape[1:] != (NUM_JOINTS, crop.heatmap_size, crop.heatmap_size):
+        raise ValueError(f"heatmaps must have shape (B, {NUM_JOINTS}, {crop.heatmap_size}, {crop.heatmap_size}), "
+                         f"got {maps.shape}")
+    if dist.shape != maps.shape[:2]:
+        raise ValueError(f"distances must have shape {maps.shape[:2]}, got {dist.shape}")
+    uv, confidence = crop.heatmap_peaks(maps)
+    missing = ~np.isfinite(uv).all(axis=-1)
+    uv[missing] = (camera.cx, camera.cy)
+    local = camera.unproject(uv, dist.astype(np.float64))
+    return EstimatorOutput(heatmaps=maps, local_pose=local, confidence=confidence)
+
+
+def estimate(model, images, camera, crop=MO2CAP2_CROP):
+    """Frames -> :class:`EstimatorOutput` with ``model`` (eval mode, or prepared) in inference mode."""
+    with torch.inference_mode():
+        heatmaps, distances = model(preprocess(images, crop))
+    return decode(heatmaps, distances, camera, crop)
+
+
+def inference_fps(model, camera, repeats=50, threads=2, crop=MO2CAP2_CROP, warmup=5):
+    """Median frames/s of the whole per-frame path at batch 1: :func:`preprocess` of a synthetic
+    uint8 RGB frame (crop geometry's image size, 1280x1024), ``model`` in inference mode, and
+    :func:`decode` with ``camera`` (the rig's FisheyeCamera). Runs torch and OpenCV on
+    ``threads`` threads and restores their settings afterwards."""
+    image = np.random.default_rng(0).integers(0, 256, (crop.image_height, crop.image_width, 3), dtype=np.uint8)
+    torch_threads, cv_threads = torch.get_num_threads(), cv2.getNumThreads()
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+    try:
+        times = []
+        for index in range(warmup + repeats):
+            start = time.perf_counter()
+            estimate(model, image, camera, crop)
+            if index >= warmup:
+                times.append(time.perf_counter() - start)
+    finally:
+        torch.set_num_threads(torch_threads)
+        cv2.setNumThreads(cv_threads)
+    return 1.0 / statistics.median(times)
