@@ -52,3 +52,15 @@ def test_heading_frame_is_gravity_aligned_and_faces_forward():
     np.testing.assert_allclose(frame[1][:, 0], [0.0, 1.0, 0.0], atol=1e-12)  # left along -x: forward is +y
     np.testing.assert_allclose(np.linalg.det(frame), 1.0)
     assert not heading_frame(np.array([0.0, 0.0, 1.0])).any()               # a vertical line: no frame
+
+
+def test_slerp_halfway_and_along_the_shorter_arc():
+    from ego_msgs_py.transforms import slerp
+
+    identity = matrix_to_quaternion(np.eye(3))
+    quarter = matrix_to_quaternion(axis_rotation("z", np.pi / 2))
+    halfway = quaternion_to_matrix(slerp(identity, quarter, 0.5))
+    np.testing.assert_allclose(halfway, axis_rotation("z", np.pi / 4), atol=1e-12)
+    # -q is the same rotation: the result must not go the long way round.
+    np.testing.assert_allclose(quaternion_to_matrix(slerp(identity, -quarter, 0.5)), halfway, atol=1e-12)
+    np.testing.assert_allclose(slerp(identity, identity, 0.3), identity, atol=1e-12)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ego_msgs_py.transforms import axis_rotation, quaternion_to_matrix
+from ego_msgs_py.transforms import axis_rotation, quaternion_to_matrix, slerp
 
 
 def euler_matrix(angles, axes):
@@ -27,22 +27,6 @@ def euler_matrix(angles, axes):
     for i, axis in enumerate(axes):
         rotation = rotation @ axis_rotation(axis, angles[..., i])
     return rotation
-
-
-def slerp(q0, q1, weight):
-    """Spherical interpolation between unit quaternions (..., 4) along the shorter arc; weight (...,)."""
-    weight = np.asarray(weight, dtype=np.float64)[..., None]
-    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)   # q and -q are the same rotation: take the nearer one
-    dot = np.abs(dot)
-    angle = np.arccos(np.clip(dot, -1.0, 1.0))
-    sin_angle = np.sin(angle)
-    nearly_equal = sin_angle < 1e-6
-    safe_sin = np.where(nearly_equal, 1.0, sin_angle)
-    w0 = np.where(nearly_equal, 1 - weight, np.sin((1 - weight) * angle) / safe_sin)
-    w1 = np.where(nearly_equal, weight, np.sin(weight * angle) / safe_sin)
-    q = w0 * q0 + w1 * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def resample_times(frames, source_fps, fps):

@@ -47,7 +47,7 @@ import torch
 
 from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.skeleton import NUM_JOINTS, PARENTS
-from ego_msgs_py.transforms import matrix_to_quaternion, quaternion_to_matrix
+from ego_msgs_py.transforms import make_transform, matrix_to_quaternion, quaternion_to_matrix, slerp
 
 from .priors import WINDOW, from_prior_frame, prior_frames, to_prior_frame
 
@@ -310,18 +310,8 @@ def fill_camera_poses(cam_to_world, last_known=None):
 
 
 def _interpolate_pose(a, b, fraction):
-    qa, qb = matrix_to_quaternion(a[:3, :3]), matrix_to_quaternion(b[:3, :3])
-    if np.dot(qa, qb) < 0:
-        qb = -qb
-    angle = np.arccos(np.clip(np.dot(qa, qb), -1.0, 1.0))
-    if angle < 1e-9:
-        q = qa
-    else:
-        q = (np.sin((1 - fraction) * angle) * qa + np.sin(fraction * angle) * qb) / np.sin(angle)
-    pose = np.eye(4)
-    pose[:3, :3] = quaternion_to_matrix(q / np.linalg.norm(q))
-    pose[:3, 3] = (1 - fraction) * a[:3, 3] + fraction * b[:3, 3]
-    return pose
+    rotation = quaternion_to_matrix(slerp(matrix_to_quaternion(a[:3, :3]), matrix_to_quaternion(b[:3, :3]), fraction))
+    return make_transform(rotation, (1 - fraction) * a[:3, 3] + fraction * b[:3, 3])
 
 
 # --------------------------------------------------------------------------------- sequences

@@ -93,3 +93,19 @@ def apply_transform(transform, points):
     t = np.asarray(transform, dtype=np.float64)
     p = np.asarray(points, dtype=np.float64)
     return p @ np.swapaxes(t[..., :3, :3], -1, -2) + t[..., None, :3, 3]
+
+
+def slerp(q0, q1, weight):
+    """Spherical interpolation between unit quaternions (..., 4) along the shorter arc; weight (...,)."""
+    weight = np.asarray(weight, dtype=np.float64)[..., None]
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)   # q and -q are the same rotation: take the nearer one
+    dot = np.abs(dot)
+    angle = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin_angle = np.sin(angle)
+    nearly_equal = sin_angle < 1e-6
+    safe_sin = np.where(nearly_equal, 1.0, sin_angle)
+    w0 = np.where(nearly_equal, 1 - weight, np.sin((1 - weight) * angle) / safe_sin)
+    w1 = np.where(nearly_equal, weight, np.sin(weight * angle) / safe_sin)
+    q = w0 * q0 + w1 * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
