@@ -71,10 +71,6 @@ def default_settings():
     return Settings(optimizer=OptimizerConfig())
 
 
-def settings_to_dict(settings):
-    return asdict(settings)
-
-
 def settings_from_dict(data):
     from ego_global_optimizer.optimizer import OptimizerConfig, StageWeights
 
@@ -354,7 +350,7 @@ def build_report(results, methods, calibration, estimator, settings, seed, slam_
             "estimator_ms_per_frame": float(np.average([r["estimator_ms_per_frame"] for r in results],
                                                        weights=[r["frames"] for r in results])),
         },
-        "settings": settings_to_dict(settings),
+        "settings": asdict(settings),
         "seed": seed,
         "slam_scale": slam_scale,
         "per_clip": {r["name"]: {"split": r["split"], "frames": r["frames"], "metrics": r["metrics"],
@@ -586,7 +582,7 @@ def _run_tune(args):
     with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames) as evaluator:
         settings, record = tune(evaluator, start=load_settings(args.start), sweeps=args.sweeps)
         clips = sorted({r["name"] for r in evaluator.run(["slam"], [settings])[0]})
-    out = {"settings": settings_to_dict(settings), "tuned_on": {"split": split, "clips": clips},
+    out = {"settings": asdict(settings), "tuned_on": {"split": split, "clips": clips},
            "estimator": args.estimator, "seed": args.seed, "seconds": round(time.perf_counter() - start, 1),
            "candidates": record}
     Path(args.out).write_text(json.dumps(out, indent=2))

@@ -2,13 +2,14 @@
 reproduce it, determinism, the smoothing baseline and bad input."""
 
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
 
 from egomocap.cli import main
 from egomocap.evaluate import (METHODS, ClipEvaluator, Settings, default_settings, gaussian_smooth,
-                               settings_from_dict, settings_to_dict, tune)
+                               settings_from_dict, tune)
 from egomocap.metrics import pose_metrics
 
 from shared_data import CALIBRATIONS, SHARED_DATA
@@ -89,7 +90,7 @@ def test_tuning_moves_the_weights_only_when_it_helps(tmp_path):
     assert record[0]["candidate"] == "start"
     assert min(objectives) <= objectives[0]
     assert isinstance(tuned, Settings)
-    assert settings_from_dict(json.loads(json.dumps(settings_to_dict(tuned)))) == tuned
+    assert settings_from_dict(json.loads(json.dumps(asdict(tuned)))) == tuned
 
 
 def test_bad_input_is_one_line_naming_it(tmp_path, capsys):
