@@ -1,12 +1,12 @@
 """`egomocap bench --out BENCH.json`: the performance figures, each a median over repeated runs.
 
-Measured so far: ``renderer_fps`` (256x256 crop), ``prior_window_ms`` (encode + decode of one
+Measured so far: ``estimator_fps`` (:func:`estimator_figures`), ``renderer_fps`` (256x256 crop), ``prior_window_ms`` (encode + decode of one
 10-frame window by the shipped local prior, batch 1), ``optimizer_ms_per_segment`` (local + global
 stage, default configuration, shipped priors) and ``paper_config_ms_per_segment`` (the paper's
 configuration in the same process: conv priors of the paper's size, latent 2048, LBFGS with 25
 iterations; its weights are seeded random ones, as the 130 MB trained ones are not shipped, which
 changes nothing of the arithmetic), both on the oracle estimates of a real walk, and ``machine``.
-The estimator and latency figures of CONTRACT.md join as their parts land.
+The latency figures of CONTRACT.md join with the node graph.
 """
 
 import json
@@ -95,11 +95,42 @@ def optimizer_segment_ms(calibration, mocap=None, passes=3, threads=2):
     return figures
 
 
+def estimator_figures(calibration, repeats=9, frames=40, threads=2):
+    """``estimator_fps``: the shipped estimator as the node runs it (torch, BatchNorm folded,
+    channels-last), batch 1, ``threads`` threads, a full 1280x1024 frame's crop, resize and
+    normalisation and the peak decoding included; median over ``repeats`` runs of the median
+    frame rate of ``frames`` frames. Beside it the same network exported to ONNX and run by ONNX
+    Runtime, and the plain eval-mode network without the inference preparation, interleaved
+    with it run by run so that a busy machine slows all alike."""
+    import tempfile
+
+    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_pose_estimator.estimator import SHIPPED_MODEL, PoseEstimator, estimator_fps, export_model, load_estimator
+    from ego_pose_estimator.network import load_model
+
+    camera = FisheyeCamera.from_file(calibration)
+    shipped = load_estimator("shipped", camera)
+    network = load_model(SHIPPED_MODEL)
+    plain = PoseEstimator.from_network(network, camera, "plain eval", prepare=False)
+    with tempfile.TemporaryDirectory() as folder:
+        onnx = load_estimator(export_model(network, folder, "onnx"), camera, threads=threads)
+        rates = {"shipped": [], "onnxruntime": [], "plain_eval": []}
+        for _ in range(repeats):
+            for name, estimator in (("shipped", shipped), ("onnxruntime", onnx), ("plain_eval", plain)):
+                rates[name].append(estimator_fps(estimator, repeats=frames, threads=threads))
+    medians = {name: round(float(np.median(values)), 1) for name, values in rates.items()}
+    return {"estimator_fps": medians["shipped"],
+            "estimator_fps_by_backend": {"torch_fused_channels_last": medians["shipped"],
+                                         "onnxruntime": medians["onnxruntime"],
+                                         "torch_plain_eval": medians["plain_eval"]}}
+
+
 def run_bench(calibration, repeats=9):
     from egomocap.render import benchmark_renderer
 
     rendering = benchmark_renderer(calibration, sizes=(256,), repeats=repeats)
     return {
+        **estimator_figures(calibration, repeats),
         "renderer_fps": rendering["sizes"]["256"]["frames_per_second"],
         "prior_window_ms": round(prior_window_ms(), 3),
         **optimizer_segment_ms(calibration),

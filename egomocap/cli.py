@@ -13,9 +13,11 @@ import numpy as np
 
 from egomocap.bench import add_bench_command
 from egomocap.dataset import add_dataset_command
+from egomocap.estimator_report import add_estimator_report_command
 from egomocap.evaluate import add_eval_commands
-from egomocap.render.cli import add_render_command
 from egomocap.prior_tools import add_prior_command
+from egomocap.render.cli import add_render_command
+from egomocap.train_estimator import add_train_estimator_command
 from egomocap.train_prior import add_train_prior_command
 
 
@@ -51,6 +53,14 @@ def _calibration(args):
         print(f"{key:30s} {value}")
 
 
+def _export_estimator(args):
+    from ego_pose_estimator.estimator import SHIPPED_MODEL, export_model
+    from ego_pose_estimator.network import load_model
+
+    path = export_model(load_model(SHIPPED_MODEL if args.model == "shipped" else args.model), args.out, args.format)
+    print(path)
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="egomocap", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -61,9 +71,18 @@ def build_parser():
     calibration.add_argument("--json", action="store_true", help="print the summary as JSON")
     calibration.set_defaults(run=_calibration)
 
+    export = commands.add_parser("export-estimator",
+                                 help="write our estimator as TorchScript or ONNX + its YAML (for other runtimes)")
+    export.add_argument("--model", default="shipped", help="shipped or a .pt of train-estimator")
+    export.add_argument("--format", choices=("onnx", "torchscript"), required=True)
+    export.add_argument("--out", required=True, help="output folder")
+    export.set_defaults(run=_export_estimator)
+
     add_dataset_command(commands)
     add_render_command(commands)
     add_train_prior_command(commands)
+    add_train_estimator_command(commands)
+    add_estimator_report_command(commands)
     add_prior_command(commands)
     add_eval_commands(commands)
     add_bench_command(commands)

@@ -1,9 +1,11 @@
 """`egomocap eval` and `egomocap tune`: the offline benchmark (the project's Tables 1 and 2).
 
 Per clip of real mocap: the egocentric views of the virtual head-mounted camera, the estimator's
-heatmaps and local poses (``oracle``: ground truth with the documented noise of
-:mod:`egomocap.oracle`, joint visibility from the renderer's scene), simulated SLAM (the same
-seeded odometry as ``egomocap dataset``), then every method on the same inputs:
+heatmaps and local poses (``shipped``, the default, or any model file: the network run on the
+frames rendered at its input crop, one body and scene per clip, :func:`rendered_estimates`;
+``oracle``: ground truth with the documented noise of :mod:`egomocap.oracle`, joint visibility
+from the renderer's scene), simulated SLAM (the same seeded odometry as ``egomocap dataset``),
+then every method on the same inputs:
 
 - ``slam``: the per-frame local estimate moved to the world by the SLAM pose ("+SLAM");
 - ``slam_smooth``: the same, Gaussian-filtered over time, sigma tuned on val ("+SLAM+Smooth");
@@ -121,19 +123,60 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
         return None
     frames = slice(0, max_frames)
     local, cam_to_world, gt_global = local[frames], cam_to_world[frames], clip.joints[frames]
-    if estimator != "oracle":
-        raise ValueError(f"estimator {estimator!r} is not available yet: the network lands with the estimator "
-                         "issue; use --estimator oracle")
     camera = FisheyeCamera.from_file(calibration)
-    renderer = FisheyeRenderer(camera)
-    start = time.perf_counter()
-    visible, in_circle = sequence_visibility(renderer, local, HeadCamera().camera_from_head(), cam_to_world,
-                                             clip.name, seed)
-    estimate = oracle_estimates(local, visible, in_circle, camera, seed=seed, name=clip.name)
-    estimator_ms = 1000.0 * (time.perf_counter() - start) / len(local)
+    if estimator == "oracle":
+        start = time.perf_counter()
+        visible, in_circle = sequence_visibility(FisheyeRenderer(camera), local, HeadCamera().camera_from_head(),
+                                                 cam_to_world, clip.name, seed)
+        estimate = oracle_estimates(local, visible, in_circle, camera, seed=seed, name=clip.name)
+        estimator_ms = 1000.0 * (time.perf_counter() - start) / len(local)
+    else:
+        estimate, estimator_ms = rendered_estimates(cached_estimator(estimator, calibration), local, cam_to_world,
+                                                    clip.name, seed)
     slam = simulate_slam(cam_to_world, FPS, slam_noise, seed=slam_seed(clip.name, seed))
     return ClipInputs(clip.name, clip_split, gt_global, local, estimate.heatmaps, estimate.local_pose,
                       slam.cam_to_world, cam_to_world, estimator_ms)
+
+
+_ESTIMATORS = {}
+
+
+def cached_estimator(model, calibration, threads=None):
+    """The :class:`~ego_pose_estimator.estimator.PoseEstimator` of ``model`` for ``calibration``,
+    loaded once per process."""
+    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_pose_estimator.estimator import load_estimator
+
+    key = (str(model), str(calibration))
+    if key not in _ESTIMATORS:
+        _ESTIMATORS[key] = load_estimator(model, FisheyeCamera.from_file(calibration), threads)
+    return _ESTIMATORS[key]
+
+
+def rendered_estimates(estimator, local, cam_to_world, name, seed=0, batch=16):
+    """The estimator run on the clip's frames as the head-mounted camera sees them: each frame
+    rendered (one body and scene per clip, as `egomocap render`) directly at the model's input
+    crop, then :meth:`PoseEstimator.estimate_crops`. Returns (EstimatorOutput, network ms per
+    frame: preprocessing from the crop, inference and decoding, not the rendering)."""
+    from ego_pose_estimator.output import EstimatorOutput
+    from egomocap.render import FisheyeRenderer
+    from egomocap.render.cli import frame_rng, sequence_look
+
+    renderer = FisheyeRenderer(estimator.camera, crop=estimator.crop)
+    shape, appearance = sequence_look(seed, name, cam_to_world)
+    camera_from_head = HeadCamera().camera_from_head()
+    parts, seconds = [], 0.0
+    for start in range(0, len(local), batch):
+        frames = range(start, min(start + batch, len(local)))
+        crops = np.stack([renderer.render(local[i], camera_from_head, cam_to_world[i], frame_rng(seed, name, i),
+                                          estimator.crop.input_size, appearance=appearance, shape=shape).image
+                          for i in frames])
+        began = time.perf_counter()
+        parts.append(estimator.estimate_crops(crops))
+        seconds += time.perf_counter() - began
+    joined = EstimatorOutput(*(np.concatenate([getattr(p, key) for p in parts])
+                               for key in ("heatmaps", "local_pose", "confidence")))
+    return joined, 1000.0 * seconds / len(local)
 
 
 # --------------------------------------------------------------------------------- methods
@@ -519,8 +562,10 @@ def add_eval_commands(commands):
                             help="only the clips of this split's performers (egomocap dataset's split)")
         parser.add_argument("--calibration", default=None,
                             help=f"fisheye calibration (default: {default_calibration(must_exist=False)})")
-        parser.add_argument("--estimator", default="oracle",
-                            help="oracle: ground-truth heatmaps with the documented noise of egomocap.oracle")
+        parser.add_argument("--estimator", default="shipped",
+                            help="shipped (default): the shipped network on rendered frames; oracle: ground-truth "
+                                 "heatmaps with the documented noise of egomocap.oracle; or a model file: a .pt of "
+                                 "`egomocap train-estimator` or the YAML of a TorchScript / ONNX model")
         parser.add_argument("--seed", type=int, default=0)
         parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")
         parser.add_argument("--max-frames", type=int, default=None, help="at most N frames per clip (quick runs)")
@@ -548,6 +593,8 @@ def _common(args):
         raise ValueError(f"calibration {calibration}: no such file")
     if args.jobs < 1:
         raise ValueError(f"--jobs must be at least 1 (got {args.jobs})")
+    if args.estimator != "oracle":
+        cached_estimator(args.estimator, calibration)  # a bad model file stops here, before any worker starts
     return calibration, select_clips(args.mocap, args.split), args.split
 
 

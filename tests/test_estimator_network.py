@@ -7,17 +7,20 @@ import torch
 
 from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
-from ego_pose_estimator.network import (DEFAULT_CONFIG, EgoPoseNet, decode, estimate, fuse_batchnorm,
-                                        inference_fps, parameter_count,
-                                        prepare_for_inference, preprocess, state_dict_bytes)
+from ego_pose_estimator.estimator import PoseEstimator, estimator_fps
+from ego_pose_estimator.network import (DEFAULT_CONFIG, EgoPoseNet, decode, fuse_batchnorm, parameter_count,
+                                        prepare_for_inference, state_dict_bytes)
 from ego_pose_estimator.output import EstimatorOutput
 from egomocap.dataset import egocentric_clip
 from shared_data import CALIBRATIONS, SHARED_DATA
 
 
+CAMERA = FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
+
+
 @pytest.fixture(scope="module")
 def camera():
-    return FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
+    return CAMERA
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +32,11 @@ def walk():
 @pytest.fixture(scope="module")
 def images():
     return np.random.default_rng(1).integers(0, 256, (2, 1024, 1280, 3), dtype=np.uint8)
+
+
+def preprocess(images):
+    """The estimator's preprocessing for our network: (B, 3, 256, 256) float32, channels-last in memory."""
+    return torch.from_numpy(PoseEstimator.from_network(EgoPoseNet(), CAMERA).preprocess(images)).permute(0, 3, 1, 2)
 
 
 def _randomised(config=None, seed=0):
@@ -201,14 +209,14 @@ def test_preprocess_rejects_bad_images(bad, problem):
 
 
 def test_estimate_gives_a_finite_estimator_output(images, camera):
-    out = estimate(prepare_for_inference(_randomised()), images, camera)
+    out = PoseEstimator.from_network(_randomised(), camera).estimate(images)
     assert isinstance(out, EstimatorOutput)
     assert out.heatmaps.shape == (2, 15, 64, 64) and out.local_pose.shape == (2, 15, 3)
     assert np.isfinite(out.local_pose).all() and (out.confidence >= 0).all()
 
 
-def test_inference_fps_runs_and_restores_thread_settings(camera):
+def test_estimator_fps_runs_and_restores_thread_settings(camera):
     threads = torch.get_num_threads()
-    fps = inference_fps(prepare_for_inference(EgoPoseNet()), camera, repeats=2, threads=1, warmup=1)
+    fps = estimator_fps(PoseEstimator.from_network(EgoPoseNet(), camera), repeats=2, threads=1, warmup=1)
     assert math.isfinite(fps) and fps > 0
     assert torch.get_num_threads() == threads

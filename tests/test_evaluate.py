@@ -34,8 +34,8 @@ def test_gaussian_smooth_keeps_constants_and_lines_and_nan_frames():
 @pytest.fixture(scope="module")
 def report_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
-    args = ["eval", "--mocap", str(WALK), "--out", str(out / "REPORT.json"), "--max-frames", "40",
-            "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "1", "--save-predictions", str(out / "pred")]
+    args = ["eval", "--mocap", str(WALK), "--out", str(out / "REPORT.json"), "--max-frames", "40", "--estimator",
+            "oracle", "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "1", "--save-predictions", str(out / "pred")]
     assert main(args) == 0
     return out
 
@@ -73,13 +73,25 @@ def test_ours_beats_the_slam_baseline_on_the_walk(report_dir):
 
 
 def test_same_inputs_give_the_same_report(report_dir, tmp_path):
-    args = ["eval", "--mocap", str(WALK), "--out", str(tmp_path / "again.json"), "--max-frames", "40",
-            "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "2", "--methods", "slam", "ours", "no_prior"]
+    args = ["eval", "--mocap", str(WALK), "--out", str(tmp_path / "again.json"), "--max-frames", "40", "--estimator",
+            "oracle", "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "2", "--methods", "slam", "ours", "no_prior"]
     assert main(args) == 0
     first = json.loads((report_dir / "REPORT.json").read_text())["methods"]
     again = json.loads((tmp_path / "again.json").read_text())["methods"]
     for method in again:
         assert again[method] == first[method]  # also with worker processes
+
+
+def test_shipped_estimator_is_the_default_and_sees_the_rendered_frames(tmp_path):
+    out = tmp_path / "REPORT.json"
+    assert main(["eval", "--mocap", str(WALK), "--out", str(out), "--max-frames", "30", "--jobs", "1",
+                 "--calibration", str(CALIBRATIONS["mo2cap2"]), "--methods", "slam", "ours"]) == 0
+    report = json.loads(out.read_text())
+    assert report["estimator"] == "shipped" and report["timing"]["estimator_ms_per_frame"] > 0
+    # Per-frame local poses from the network put the walk within a few centimetres of the truth
+    # after per-frame alignment; a blind guess (the mean pose) is off by about 10 cm.
+    assert report["methods"]["slam"]["pa_mpjpe_mm"] < 80
+    assert report["methods"]["ours"]["global_mpjpe_mm"] < report["methods"]["slam"]["global_mpjpe_mm"]
 
 
 def test_tuning_moves_the_weights_only_when_it_helps(tmp_path):

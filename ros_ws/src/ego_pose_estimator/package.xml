@@ -13,7 +13,9 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
-  <!-- torch (2.13.0, CPU) comes from pip with the project's constraints.txt: rosdep has no pinned key. -->
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- torch (2.13.0, CPU), onnx and onnxruntime (ONNX model files) come from pip with the project's
+       constraints.txt: rosdep has no pinned torch key and no onnxruntime one. -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -33,7 +33,7 @@ Architecture (:data:`DEFAULT_CONFIG`)
 Default size: 2.10 M parameters (8.5 MB as a float32 state dict), 0.52 GMAC per frame (stem 0.01,
 stages 0.39, decoder + heatmaps 0.12, distance head < 0.001).
 
-Measured (2-core x86 VM, torch 2.13 CPU, 2 threads, batch 1, :func:`inference_fps`: preprocessing
+Measured (2-core x86 VM, torch 2.13 CPU, 2 threads, batch 1, :func:`estimator.estimator_fps`: preprocessing
 ~1.3 ms and decoding ~0.3 ms included; median of 7 interleaved runs of 60 frames; runs vary by
 +-15 % on a shared machine): plain eval 88 frames/s, eval + channels-last 99, BN fused 102, fused +
 channels-last 110, fused + trace + freeze 112, fused + channels-last + trace + freeze 121;
@@ -43,8 +43,8 @@ start. ``torch.inference_mode`` and ``torch.no_grad`` timed the same. The defaul
 without TorchScript, which torch 2.13 deprecates; ``trace=True`` buys the last ~10 %.
 
 Inference: :func:`prepare_for_inference` (BN folded into the convolutions, channels-last,
-optionally traced + frozen), :func:`preprocess` (crop, INTER_AREA resize, normalisation),
-:func:`decode`, and :func:`inference_fps` for the end-to-end frame rate.
+optionally traced + frozen) and :func:`decode`; the preprocessing (crop, INTER_AREA resize,
+normalisation) and the end-to-end frame rate are :mod:`.estimator`'s, shared with foreign models.
 
 Normalisation: fixed (x / 255 - 0.5) / 0.5, i.e. [-1, 1], the same for every channel. The encoder
 is ours and trained from scratch (no ImageNet-pretrained weights to match), and a grey (mono8)
@@ -52,12 +52,10 @@ camera replicated to three channels stays grey after a channel-independent norma
 """
 
 import copy
+import json
 import math
-import statistics
-import time
 import warnings
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -82,6 +80,7 @@ DEFAULT_CONFIG = {
     "joints": NUM_JOINTS,
 }
 
+MODEL_FORMAT = "egoposenet"
 NORM_MEAN = 0.5  # on [0, 1] pixel values, every channel
 NORM_STD = 0.5
 
@@ -221,6 +220,37 @@ def state_dict_bytes(model):
     return buffer.tell()
 
 
+def save_model(model, path, metadata=None):
+    """Write ``model`` as ``{"format", "config", "state_dict", "metadata"}``: plain tensors, lists
+    and strings that :func:`load_model` reads back with ``torch.load(weights_only=True)``."""
+    config = {k: list(v) if isinstance(v, tuple) else v for k, v in model.config.items()}
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    torch.save({"format": MODEL_FORMAT, "config": config, "state_dict": state,
+                "metadata": json.dumps(metadata or {})}, path)
+
+
+def load_model(path):
+    """An eval-mode :class:`EgoPoseNet` from a file of :func:`save_model`, with its ``metadata``
+    dict as an attribute; ValueError naming the file for anything else."""
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such model file") from None
+    except Exception as err:  # torch raises pickle, zip and runtime errors for foreign files
+        raise ValueError(f"{path}: not a model file that loads with weights_only ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0][:200]})") from None
+    if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
+        raise ValueError(f"{path}: not an {MODEL_FORMAT} model file (written by `egomocap train-estimator`); "
+                         "for TorchScript or ONNX models give their YAML description")
+    model = EgoPoseNet(data["config"])
+    try:
+        model.load_state_dict(data["state_dict"])
+    except RuntimeError as err:
+        raise ValueError(f"{path}: weights do not match the config in the file ({str(err).splitlines()[0]})") from None
+    model.metadata = json.loads(data.get("metadata") or "{}")
+    return model.eval()
+
+
 # ------------------------------------------------------------------------------------ inference
 
 def fuse_batchnorm(model):
@@ -254,7 +284,7 @@ def prepare_for_inference(model, fuse=True, channels_last=True, trace=False):
     return ready
 
 
-def _as_batch(images, crop):
+def image_batch(images, crop=MO2CAP2_CROP):
     """Images as a list of (H, W, 3) RGB or (H, W) mono uint8 arrays; ValueError naming a bad one."""
     if isinstance(images, np.ndarray):
         if images.ndim == 4 or images.ndim == 3 and images.shape[1:] == (crop.image_height, crop.image_width):
@@ -287,30 +317,6 @@ def _as_batch(images, crop):
     return out
 
 
-def preprocess(images, crop=MO2CAP2_CROP):
-    """Full fisheye frames -> normalised network input (B, 3, S, S) float32, S = ``crop.input_size``.
-
-    ``images``: one (H, W, 3) uint8 RGB array, a (B, H, W, 3) stack, or a list of them, H x W the
-    crop geometry's image size (1024 x 1280); mono (H, W) images are replicated to three channels.
-    Each is cropped to the central ``crop_size`` square, resized with ``cv2.INTER_AREA`` (box
-    averaging: exact for the integer factor 4) and normalised to [-1, 1] ((x / 255 - 0.5) / 0.5).
-    The tensor is channels-last in memory (a view of the HWC array), which the channels-last
-    network reads without a copy. ValueError naming the problem for a wrong size, shape or dtype.
-    """
-    batch = _as_batch(images, crop)
-    size = crop.input_size
-    x0, y0 = crop.origin.astype(int)
-    resized = np.empty((len(batch), size, size, 3), dtype=np.uint8)
-    for index, image in enumerate(batch):
-        small = cv2.resize(image[y0:y0 + crop.crop_size, x0:x0 + crop.crop_size], (size, size),
-                           interpolation=cv2.INTER_AREA)
-        resized[index] = small[..., None] if small.ndim == 2 else small
-    scaled = resized.astype(np.float32)
-    scaled *= 1.0 / (255.0 * NORM_STD)
-    scaled -= NORM_MEAN / NORM_STD
-    return torch.from_numpy(scaled).permute(0, 3, 1, 2)
-
-
 def decode(heatmaps, distances, camera, crop=MO2CAP2_CROP):
     """Network outputs -> :class:`EstimatorOutput`.
 
@@ -329,37 +335,13 @@ def decode(heatmaps, distances, camera, crop=MO2CAP2_CROP):
                          f"got {maps.shape}")
     if dist.shape != maps.shape[:2]:
         raise ValueError(f"distances must have shape {maps.shape[:2]}, got {dist.shape}")
+    return EstimatorOutput(maps, *peak_rays(maps, dist, camera, crop))
+
+
+def peak_rays(maps, distances, camera, crop=MO2CAP2_CROP):
+    """Floored heatmaps (B, J, S, S) on ``crop``'s grid and distances (B, J) -> (local pose
+    (B, J, 3), confidence (B, J)) as :func:`decode` describes."""
     uv, confidence = crop.heatmap_peaks(maps)
     missing = ~np.isfinite(uv).all(axis=-1)
     uv[missing] = (camera.cx, camera.cy)
-    local = camera.unproject(uv, dist.astype(np.float64))
-    return EstimatorOutput(heatmaps=maps, local_pose=local, confidence=confidence)
-
-
-def estimate(model, images, camera, crop=MO2CAP2_CROP):
-    """Frames -> :class:`EstimatorOutput` with ``model`` (eval mode, or prepared) in inference mode."""
-    with torch.inference_mode():
-        heatmaps, distances = model(preprocess(images, crop))
-    return decode(heatmaps, distances, camera, crop)
-
-
-def inference_fps(model, camera, repeats=50, threads=2, crop=MO2CAP2_CROP, warmup=5):
-    """Median frames/s of the whole per-frame path at batch 1: :func:`preprocess` of a synthetic
-    uint8 RGB frame (crop geometry's image size, 1280x1024), ``model`` in inference mode, and
-    :func:`decode` with ``camera`` (the rig's FisheyeCamera). Runs torch and OpenCV on
-    ``threads`` threads and restores their settings afterwards."""
-    image = np.random.default_rng(0).integers(0, 256, (crop.image_height, crop.image_width, 3), dtype=np.uint8)
-    torch_threads, cv_threads = torch.get_num_threads(), cv2.getNumThreads()
-    torch.set_num_threads(threads)
-    cv2.setNumThreads(threads)
-    try:
-        times = []
-        for index in range(warmup + repeats):
-            start = time.perf_counter()
-            estimate(model, image, camera, crop)
-            if index >= warmup:
-                times.append(time.perf_counter() - start)
-    finally:
-        torch.set_num_threads(torch_threads)
-        cv2.setNumThreads(cv_threads)
-    return 1.0 / statistics.median(times)
+    return camera.unproject(uv, np.asarray(distances, dtype=np.float64)), confidence

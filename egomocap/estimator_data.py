@@ -1,0 +1,164 @@
+"""Rendered training and validation frames for the estimator, cached once per dataset.
+
+`egomocap train-estimator` renders every frame of a split's sequences (from `egomocap dataset`)
+as the 256x256 network crop with :class:`~egomocap.render.FisheyeRenderer`, ``looks`` times
+with different bodies and scenes, and keeps them in a cache folder:
+
+- ``<split>_images.npy``: (N, 256, 256, 3) uint8 RGB, read memory-mapped;
+- ``<split>_labels.npz``: ``joints_2d`` (N, 15, 2) fisheye pixels, ``distances`` (N, 15) metres,
+  ``local`` (N, 15, 3) camera-frame metres, ``visible`` and ``in_circle`` (N, 15) bools,
+  ``clip`` (N,) index into ``clips``, ``frame`` (N,) frame index in the clip;
+- ``<split>_cache.json``: what the cache was made from (dataset manifest and calibration
+  digests, looks, chunk, seed); a cache that does not match is rendered anew.
+
+A clip's frames are cut into chunks of ``chunk`` frames (1 s at 25 fps) and every chunk of every
+look draws its own body shape and appearance (room, clothing, lighting, sensor), so the network
+sees hundreds of bodies and rooms rather than one per clip, while the motion within a chunk stays
+as smooth as the mocap.
+"""
+
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from egomocap.render.cli import frame_rng, load_sequence, sequence_look
+
+CACHE_VERSION = 1
+LABEL_KEYS = ("joints_2d", "distances", "local", "visible", "in_circle", "clip", "frame")
+
+
+def file_digest(path):
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def split_clips(dataset_dir, split):
+    """(manifest, [(clip name, npz path), ...]) of ``split`` in a dataset folder; ValueError naming the problem."""
+    dataset_dir = Path(dataset_dir)
+    manifest_path = dataset_dir / "manifest.json"
+    if not manifest_path.is_file():
+        raise ValueError(f"{manifest_path}: no such file (make the dataset with `egomocap dataset`)")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        clips = [(c["clip"], dataset_dir / c["file"]) for c in manifest["clips"] if c["split"] == split]
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ValueError(f"{manifest_path}: not a dataset manifest ({err})") from None
+    if not clips:
+        raise ValueError(f"{manifest_path}: no clips in the {split} split")
+    for _, path in clips:
+        if not path.is_file():
+            raise ValueError(f"{path}: listed in {manifest_path} but missing")
+    return manifest, clips
+
+
+_RENDERERS = {}
+
+
+def _render_chunk(task):
+    """Worker: one chunk of one clip in one look -> (images, labels)."""
+    from egomocap.render import FisheyeRenderer
+
+    calibration, path, clip_index, name, start, stop, seed = task
+    renderer = _RENDERERS.get(calibration)
+    if renderer is None:
+        renderer = _RENDERERS[calibration] = FisheyeRenderer.from_file(calibration)
+    sequence = load_sequence(path)
+    chunk_name = f"{name}/{start}"
+    shape, appearance = sequence_look(seed, chunk_name, sequence["cam_to_world"][start:stop])
+    images, labels = [], {key: [] for key in LABEL_KEYS}
+    for index in range(start, stop):
+        frame = renderer.render(sequence["local"][index], sequence["camera_from_head"],
+                                sequence["cam_to_world"][index], frame_rng(seed, chunk_name, index), 256,
+                                appearance=appearance, shape=shape)
+        images.append(frame.image)
+        labels["joints_2d"].append(frame.joints_2d)
+        labels["distances"].append(frame.distances)
+        labels["local"].append(sequence["local"][index])
+        labels["visible"].append(frame.visible)
+        labels["in_circle"].append(renderer.camera.inside_circle(frame.joints_2d))
+        labels["clip"].append(clip_index)
+        labels["frame"].append(index)
+    return np.stack(images), {key: np.asarray(value) for key, value in labels.items()}
+
+
+def _chunk_tasks(calibration, clips, looks, chunk, seed):
+    tasks = []
+    for look in range(looks):
+        for clip_index, (name, path) in enumerate(clips):
+            with np.load(path) as data:
+                frames = len(data["local"])
+            tasks += [(str(calibration), str(path), clip_index, name, start, min(start + chunk, frames),
+                       seed * 1000 + look) for start in range(0, frames, chunk)]
+    return tasks
+
+
+class RenderCache:
+    """One split's cached renders: ``images`` (memory-mapped) and the label arrays."""
+
+    def __init__(self, images, labels, clips):
+        self.images, self.labels, self.clips = images, labels, clips
+
+    def __len__(self):
+        return len(self.images)
+
+    @classmethod
+    def load(cls, cache_dir, split):
+        cache_dir = Path(cache_dir)
+        with np.load(cache_dir / f"{split}_labels.npz") as data:
+            labels = {key: data[key] for key in LABEL_KEYS}
+            clips = [str(c) for c in data["clips"]]
+        images = np.load(cache_dir / f"{split}_images.npy", mmap_mode="r")
+        return cls(images, labels, clips)
+
+
+def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, seed=0, jobs=2, progress=print):
+    """Render (or reuse) the cache of ``split``; returns the :class:`RenderCache`."""
+    manifest, clips = split_clips(dataset_dir, split)
+    cache_dir = Path(cache_dir)
+    record = {"version": CACHE_VERSION, "split": split, "looks": looks, "chunk": chunk, "seed": seed,
+              "dataset_manifest_sha256": file_digest(Path(dataset_dir) / "manifest.json"),
+              "calibration": Path(calibration).name, "calibration_sha256": file_digest(calibration),
+              "clips": [name for name, _ in clips]}
+    record_path = cache_dir / f"{split}_cache.json"
+    if record_path.is_file():
+        try:
+            done = json.loads(record_path.read_text())
+        except json.JSONDecodeError:
+            done = None
+        if done and {k: v for k, v in done.items() if k != "frames"} == record:
+            progress(f"{split}: reusing {done['frames']} cached renders in {cache_dir}")
+            return RenderCache.load(cache_dir, split)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tasks = _chunk_tasks(calibration, clips, looks, chunk, seed)
+    total = sum(stop - start for _, _, _, _, start, stop, _ in tasks)
+    # Written beside and renamed when complete, so that a reader of the old cache keeps its file.
+    partial = cache_dir / f"{split}_images.partial.npy"
+    images = np.lib.format.open_memmap(partial, mode="w+", dtype=np.uint8, shape=(total, 256, 256, 3))
+    labels = {key: [] for key in LABEL_KEYS}
+    start_time, written = time.perf_counter(), 0
+    pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+    try:
+        results = pool.map(_render_chunk, tasks, chunksize=4) if pool else map(_render_chunk, tasks)
+        for count, (chunk_images, chunk_labels) in enumerate(results, 1):
+            images[written:written + len(chunk_images)] = chunk_images
+            written += len(chunk_images)
+            for key in LABEL_KEYS:
+                labels[key].append(chunk_labels[key])
+            if count % 40 == 0 or count == len(tasks):
+                rate = written / (time.perf_counter() - start_time)
+                progress(f"{split}: rendered {written}/{total} frames ({rate:.1f} frames/s, "
+                         f"{(total - written) / rate / 60:.1f} min left)")
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    images.flush()
+    del images
+    os.replace(partial, cache_dir / f"{split}_images.npy")
+    np.savez(cache_dir / f"{split}_labels.npz", clips=np.array([name for name, _ in clips]),
+             **{key: np.concatenate(value) for key, value in labels.items()})
+    record_path.write_text(json.dumps({**record, "frames": total}, indent=1))
+    return RenderCache.load(cache_dir, split)

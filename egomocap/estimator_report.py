@@ -1,0 +1,125 @@
+"""`egomocap estimator-report`: an estimator's validation figures and pictures on held-out renders.
+
+For each calibration, every frame of the val split (CMU subjects the training never saw) is
+rendered as the network crop (:mod:`egomocap.estimator_data`, one look, cached per calibration)
+and run through the estimator API (:meth:`PoseEstimator.estimate_crops`, so a TorchScript or
+ONNX model's YAML works as well as ours). Figures (:func:`egomocap.train_estimator.validation_figures`):
+2D error in fisheye pixels (= pixels of the 1024 crop), PCK at 5 % of the crop (51.2 px), 3D
+local MPJPE and PA-MPJPE (mm). A calibration other than the training one shows how the
+estimator carries to another lens: the bodies, motions and scenes are the same, only the camera differs.
+
+Writes ``OUT/ESTIMATOR.json`` (figures per calibration), ``OUT/ESTIMATOR.md`` (the table) and
+``OUT/ESTIMATOR_val.png``: the same val frames in each calibration (a row each), ground-truth
+skeleton in green and the prediction in magenta.
+"""
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ego_msgs_py.skeleton import DRAW_EDGES
+from egomocap.estimator_data import build_cache
+from egomocap.train_estimator import validation_figures
+
+TILE = 384
+TABLE_KEYS = (("error_2d_px", "2D error (px)", "{:.1f}"), ("pck_5_percent", "PCK@5%", "{:.1%}"),
+              ("mpjpe_mm", "MPJPE (mm)", "{:.1f}"), ("pa_mpjpe_mm", "PA-MPJPE (mm)", "{:.1f}"),
+              ("error_2d_px_visible", "2D visible (px)", "{:.1f}"), ("error_2d_px_hidden", "2D hidden (px)", "{:.1f}"))
+
+
+def predict(estimator, cache, batch=32):
+    """Estimator outputs on every cached frame: local (N, 15, 3) and its pixels (N, 15, 2): each
+    joint's heatmap peak, which its ray was built on (the image centre for a joint not found)."""
+    local = np.concatenate([estimator.estimate_crops(np.ascontiguousarray(cache.images[start:start + batch])).local_pose
+                            for start in range(0, len(cache), batch)])
+    return local, estimator.camera.project(local.reshape(-1, 3)).reshape(local.shape[:-1] + (2,))
+
+
+def _skeleton(canvas, pixels, colour, thickness):
+    shift = 4
+    points = np.round(pixels * (1 << shift)).astype(np.int64)
+    for child, parent in DRAW_EDGES:
+        cv2.line(canvas, tuple(points[child]), tuple(points[parent]), colour, thickness, cv2.LINE_AA, shift)
+    for point in points:
+        cv2.circle(canvas, tuple(point), (thickness + 1) << shift, colour, -1, cv2.LINE_AA, shift)
+
+
+def picture_row(cache, crop, uv_pred, indices, caption):
+    tiles = []
+    for index in indices:
+        tile = cv2.resize(np.ascontiguousarray(cache.images[index]), (TILE, TILE), interpolation=cv2.INTER_LINEAR)
+        scale = TILE / crop.input_size
+        to_tile = lambda uv: (crop.fisheye_to_grid(uv, crop.input_size) + 0.5) * scale - 0.5  # noqa: E731
+        _skeleton(tile, to_tile(cache.labels["joints_2d"][index]), (40, 220, 40), 3)
+        _skeleton(tile, to_tile(uv_pred[index]), (240, 40, 220), 2)
+        tiles.append(tile)
+    row = np.concatenate(tiles, axis=1)
+    band = np.zeros((36, row.shape[1], 3), np.uint8)
+    cv2.putText(band, caption, (10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.75, (255, 255, 255), 2, cv2.LINE_AA)
+    return np.concatenate([band, row], axis=0)
+
+
+def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictures=6, progress=print):
+    """Figures and pictures of ``model`` on the val split rendered with each of ``calibrations``."""
+    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_pose_estimator.estimator import load_estimator
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    report, rows = {"model": str(model), "split": "val", "calibrations": {}}, []
+    indices = None
+    for calibration in calibrations:
+        name = Path(calibration).stem
+        estimator = load_estimator(model, FisheyeCamera.from_file(calibration))
+        if estimator.crop.input_size != 256:
+            raise ValueError(f"{model}: the report renders 256x256 crops; this model takes {estimator.crop.input_size}")
+        cache = build_cache(dataset, calibration, Path(cache_dir) / name, "val", looks=1, jobs=jobs, progress=progress)
+        local, uv = predict(estimator, cache)
+        figures = validation_figures(local, uv, cache.labels, np.arange(len(cache)), estimator.crop)
+        report["calibrations"][name] = figures
+        progress(f"{name}: " + ", ".join(f"{label} {fmt.format(figures[key])}" for key, label, fmt in TABLE_KEYS[:4]))
+        if indices is None:  # the same frames in every row: spread over the clips, bodies in view
+            spread = np.linspace(0, len(cache) - 1, pictures * 4).astype(int)
+            inside = cache.labels["in_circle"][spread].sum(1)
+            indices = np.sort(spread[np.argsort(-inside, kind="stable")[:pictures]])
+        rows.append(picture_row(cache, estimator.crop, uv, indices,
+                                f"{name}: 2D {figures['error_2d_px']:.0f} px, PCK@5% {figures['pck_5_percent']:.0%}, "
+                                f"MPJPE {figures['mpjpe_mm']:.0f} mm, PA-MPJPE {figures['pa_mpjpe_mm']:.0f} mm "
+                                "(green: truth, magenta: estimate)"))
+    cv2.imwrite(str(out / "ESTIMATOR_val.png"), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
+    (out / "ESTIMATOR.json").write_text(json.dumps(report, indent=2))
+    lines = [f"Estimator `{Path(str(model)).name}` on the val split ({len(cache)} rendered frames per camera)", "",
+             "| calibration | " + " | ".join(label for _, label, _ in TABLE_KEYS) + " |",
+             "|---" * (len(TABLE_KEYS) + 1) + "|"]
+    for name, figures in report["calibrations"].items():
+        lines.append(f"| {name} | " + " | ".join(fmt.format(figures[key]) for key, _, fmt in TABLE_KEYS) + " |")
+    (out / "ESTIMATOR.md").write_text("\n".join(lines) + "\n")
+    return report
+
+
+def add_estimator_report_command(commands):
+    parser = commands.add_parser("estimator-report",
+                                 help="an estimator's validation figures and pictures on renders of the val split")
+    parser.add_argument("--data", required=True, help="folder written by `egomocap dataset`")
+    parser.add_argument("--model", default="shipped", help="shipped, a .pt of train-estimator or a model's YAML")
+    parser.add_argument("--calibration", nargs="+", help="OCamCalib JSON files (default: the Mo2Cap2 rig's and "
+                                                         "the EgoWholeMocap rig's in the shared data)")
+    parser.add_argument("--out", required=True, help="folder for ESTIMATOR.json, ESTIMATOR.md, ESTIMATOR_val.png")
+    parser.add_argument("--cache", default="data/estimator_cache", help="folder for the cached renders")
+    parser.add_argument("--jobs", type=int, default=2, help="render processes")
+    parser.set_defaults(run=_run_estimator_report)
+
+
+def _run_estimator_report(args):
+    from egomocap.paths import default_calibration, shared_data
+
+    calibrations = args.calibration or [default_calibration(),
+                                        shared_data() / "calibration" / "egowholemocap_rig_01_12_fisheye.json"]
+    for calibration in calibrations:
+        if not Path(calibration).is_file():
+            raise ValueError(f"calibration {calibration}: no such file")
+    report = estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs)
+    print((Path(args.out) / "ESTIMATOR.md").read_text(), end="")
+    return report

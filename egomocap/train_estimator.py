@@ -1,0 +1,340 @@
+"""`egomocap train-estimator`: train the fisheye pose network on renders of real mocap.
+
+Data: every frame of the train split's sequences (an `egomocap dataset` folder) rendered as the
+256x256 network crop, ``--looks`` times with different bodies and scenes per 1 s chunk
+(:mod:`egomocap.estimator_data`, cached once); validation on the val split's renders (other CMU
+subjects, one look), every ``--val-every`` steps and at the end.
+
+Augmentation, on each batch in torch (cheap next to the network):
+
+- geometric, about the principal point: left-right mirror (joint labels swapped), roll of
+  +-``--max-roll`` degrees and zoom by up to +-``--max-zoom``. For a radially symmetric fisheye
+  a roll about the optical axis and a mirror are exact camera motions; a zoom is a lens of another
+  focal length (the image radius scales with the angle), so the net meets other calibrations and
+  mounts; the 2D labels move with the image, the distances stay;
+- photometric: exposure, per-channel gain (white balance), gamma, grey (mono cameras), box
+  blur and sensor noise.
+
+Targets: Gaussian heatmaps (sigma 1.5 cells, as the renderer's, zero for joints outside the image
+circle) on the 64x64 grid, and each joint's distance from the camera. Loss: heatmap squared error
+summed over the map and averaged over joints + ``--distance-weight`` x the mean absolute distance
+error in metres. AdamW, linear warm-up then cosine decay, bfloat16 autocast with channels-last
+(4x the fp32 throughput on a CPU with AVX512-BF16; the loss and the weights stay fp32), seeded.
+A checkpoint goes to the cache folder every ``--checkpoint-every`` steps; ``--resume`` continues.
+
+Output: ``--out DIR`` gets ``estimator.pt`` (config + fp32 weights, loads with weights_only) and
+``estimator.json`` (data manifest, config, commit, training record, validation figures).
+"""
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from ego_msgs_py.crop import MO2CAP2_CROP
+from ego_msgs_py.fisheye import FisheyeCamera
+from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
+from ego_pose_estimator.network import NORM_MEAN, NORM_STD, EgoPoseNet, decode, parameter_count, save_model
+from egomocap.estimator_data import build_cache, file_digest
+from egomocap.metrics import align
+from egomocap.render.renderer import HEATMAP_SIGMA_CELLS
+from egomocap.train_prior import git_commit
+
+PCK_FRACTION = 0.05  # of the crop side (1024 fisheye pixels): 51.2 px
+
+
+# --------------------------------------------------------------------------------- augmentation
+
+class Augmenter:
+    """Random batch augmentation for one calibration's renders (see the module docstring)."""
+
+    def __init__(self, camera, max_roll_deg=12.0, max_zoom=0.08, crop=MO2CAP2_CROP, noise_seed=0):
+        self.camera, self.crop = camera, crop
+        self.max_roll, self.max_zoom = math.radians(max_roll_deg), max_zoom
+        self.centre = np.array([camera.cx, camera.cy])
+        self.size = crop.input_size
+        self.centre_grid = crop.fisheye_to_grid(self.centre, crop.input_size)
+        # A bank of sensor-noise images, drawn once: a fresh normal per pixel cost more than the network's backward.
+        self.noise = np.random.default_rng(noise_seed).standard_normal((16, self.size, self.size, 3), np.float32)
+
+    def geometry(self, rng, count):
+        """Per-sample 2x2 maps A (fisheye pixels about the principal point: p' = c + A (p - c)) and mirror flags."""
+        roll = rng.uniform(-self.max_roll, self.max_roll, count)
+        zoom = np.exp(rng.uniform(-math.log1p(self.max_zoom), math.log1p(self.max_zoom), count))
+        mirror = rng.random(count) < 0.5
+        cos, sin = np.cos(roll), np.sin(roll)
+        rotation = np.stack([np.stack([cos, -sin], -1), np.stack([sin, cos], -1)], -2)
+        flip = np.where(mirror, -1.0, 1.0)
+        maps = zoom[:, None, None] * rotation * np.stack([flip, np.ones(count)], -1)[:, None, :]
+        return maps, mirror
+
+    def __call__(self, images, joints_2d, distances, in_circle, rng):
+        """uint8 (B, 256, 256, 3) + labels -> normalised inputs (B, 3, 256, 256, channels-last),
+        target heatmaps (B, 15, 64, 64) and distances (B, 15), all float32 torch tensors."""
+        count = len(images)
+        maps, mirror = self.geometry(rng, count)
+        # Per image in uint8 with OpenCV: ~10x cheaper than float grid_sample and pow on the batch.
+        exposure = np.exp(rng.uniform(math.log(0.6), math.log(1.5), count))
+        balance = rng.uniform(0.85, 1.15, (count, 3))
+        gamma = rng.uniform(0.75, 1.35, count)
+        grey = rng.random(count) < 0.15
+        blur = rng.random(count) < 0.2
+        levels = np.arange(256.0) / 255.0
+        out = np.empty((count, self.size, self.size, 3), np.uint8)
+        for i in range(count):
+            warp = np.concatenate([maps[i], (self.centre_grid - maps[i] @ self.centre_grid)[:, None]], 1)
+            image = cv2.warpAffine(images[i], warp, (self.size, self.size), flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            table = np.clip(levels[:, None] * exposure[i] * balance[i], 0.0, 1.0) ** gamma[i]
+            image = cv2.LUT(image, (255.0 * table + 0.5).astype(np.uint8)[:, None, :])
+            if grey[i]:
+                image = cv2.cvtColor(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
+            if blur[i]:
+                image = cv2.blur(image, (3, 3))
+            out[i] = image
+        # Noise and normalisation per image in numpy: one cache-friendly thread beats torch's
+        # threaded passes over the whole batch here.
+        pixels = np.empty(out.shape, np.float32)
+        for i, (bank, sigma) in enumerate(zip(rng.integers(0, len(self.noise), count), rng.uniform(0.0, 0.03, count))):
+            image = out[i].astype(np.float32)
+            image += self.noise[bank] * np.float32(255.0 * sigma)
+            np.clip(image, 0.0, 255.0, out=image)
+            image *= np.float32(1.0 / (255.0 * NORM_STD))
+            image -= np.float32(NORM_MEAN / NORM_STD)
+            pixels[i] = image
+        x = torch.from_numpy(pixels).permute(0, 3, 1, 2)  # NHWC memory: a channels-last (B, 3, S, S) view
+
+        uv = self.centre + np.einsum("bij,bkj->bki", maps, joints_2d - self.centre)
+        valid = in_circle & (np.linalg.norm(uv - self.centre, axis=-1) <= self.camera.image_circle_radius)
+        distances = np.array(distances, dtype=np.float32)
+        swap = list(MIRROR)
+        uv[mirror], valid[mirror], distances[mirror] = uv[mirror][:, swap], valid[mirror][:, swap], \
+            distances[mirror][:, swap]
+        return x, self.heatmaps(uv, valid), torch.from_numpy(distances)
+
+    def heatmaps(self, uv, valid):
+        xy = self.crop.fisheye_to_grid(uv, self.crop.heatmap_size).astype(np.float32)
+        cells = np.arange(self.crop.heatmap_size, dtype=np.float32)
+        scale = np.float32(-0.5 / HEATMAP_SIGMA_CELLS ** 2)
+        gx = np.exp(scale * (cells - xy[..., 0:1]) ** 2) * valid[..., None]
+        gy = np.exp(scale * (cells - xy[..., 1:2]) ** 2)
+        return torch.from_numpy(gy[..., :, None] * gx[..., None, :])
+
+
+# --------------------------------------------------------------------------------- validation
+
+def predict_cache(model, cache, camera, indices, batch=64):
+    """Model outputs decoded on cached frames: (EstimatorOutput fields) local (N, 15, 3), uv (N, 15, 2)."""
+    model.eval()
+    local, uv = [], []
+    with torch.inference_mode():
+        for start in range(0, len(indices), batch):
+            chunk = np.sort(indices[start:start + batch])
+            x = torch.from_numpy(np.ascontiguousarray(cache.images[chunk])).permute(0, 3, 1, 2).float()
+            x = ((x / 255.0 - NORM_MEAN) / NORM_STD).contiguous(memory_format=torch.channels_last)
+            heatmaps, distances = model(x)
+            out = decode(heatmaps, distances, camera)
+            peaks = MO2CAP2_CROP.heatmap_peaks(out.heatmaps)[0]
+            peaks[~np.isfinite(peaks).all(-1)] = (camera.cx, camera.cy)  # decode's ray for a joint not found
+            local.append(out.local_pose)
+            uv.append(peaks)
+    return np.concatenate(local), np.concatenate(uv)
+
+
+def validation_figures(local_pred, uv_pred, labels, indices, crop=MO2CAP2_CROP):
+    """The README's validation figures: 2D error (fisheye = 1024-crop pixels) and PCK@5 % over joints
+    inside the image circle, split by visibility; 3D local MPJPE and PA-MPJPE (mm) over all joints."""
+    gt_uv, gt_local = labels["joints_2d"][indices], labels["local"][indices]
+    inside, visible = labels["in_circle"][indices], labels["visible"][indices]
+    error_px = np.linalg.norm(uv_pred - gt_uv, axis=-1)
+    threshold = PCK_FRACTION * crop.crop_size
+    joint_mm = 1000.0 * np.linalg.norm(local_pred - gt_local, axis=-1)
+    aligned = np.stack([align(p, g) for p, g in zip(local_pred, gt_local)])
+    figures = {
+        "frames": int(len(indices)),
+        "error_2d_px": float(error_px[inside].mean()),
+        "error_2d_px_median": float(np.median(error_px[inside])),
+        "error_2d_px_visible": float(error_px[inside & visible].mean()),
+        "error_2d_px_hidden": float(error_px[inside & ~visible].mean()),
+        "pck_5_percent": float((error_px[inside] < threshold).mean()),
+        "mpjpe_mm": float(joint_mm.mean()),
+        "pa_mpjpe_mm": float(1000.0 * np.linalg.norm(aligned - gt_local, axis=-1).mean()),
+        "mpjpe_mm_per_joint": {name: round(float(v), 1) for name, v in zip(JOINT_NAMES, joint_mm.mean(0))},
+        "visible_fraction": float(visible[inside].mean()),
+    }
+    return figures
+
+
+# --------------------------------------------------------------------------------- training
+
+def _learning_rate(step, steps, lr, warmup):
+    if step < warmup:
+        return lr * (step + 1) / warmup
+    return 0.5 * lr * (1.0 + math.cos(math.pi * (step - warmup) / max(1, steps - warmup)))
+
+
+def _progress_line(step, steps, losses, rate, started):
+    done = step / steps
+    eta = (time.monotonic() - started) / max(done, 1e-9) * (1.0 - done)
+    bar = "#" * int(30 * done)
+    return (f"step {step}/{steps} [{bar:<30}] heatmap {losses[0]:.3f} distance {losses[1] * 100:.1f} cm "
+            f"{rate:.0f} images/s eta {eta / 60:.1f} min")
+
+
+def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32, lr=2e-3, weight_decay=1e-4,
+                    warmup=300, distance_weight=20.0, looks=2, max_roll_deg=12.0, max_zoom=0.08, val_every=1000,
+                    val_stride=2, checkpoint_every=500, seed=0, threads=2, jobs=2, resume=False, config=None,
+                    log=print):
+    """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``)."""
+    torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    out, cache_dir = Path(out), Path(cache_dir)
+    camera = FisheyeCamera.from_file(calibration)
+    train = build_cache(dataset, calibration, cache_dir, "train", looks=looks, seed=seed, jobs=jobs, progress=log)
+    val = build_cache(dataset, calibration, cache_dir, "val", looks=1, seed=seed, jobs=jobs, progress=log)
+    log("loading the train renders into memory")
+    train_images = np.ascontiguousarray(train.images)
+    val_indices = np.arange(0, len(val), val_stride)
+    augment = Augmenter(camera, max_roll_deg, max_zoom, noise_seed=seed)
+
+    model = EgoPoseNet(config).to(memory_format=torch.channels_last)
+    decay = [p for n, p in model.named_parameters() if p.ndim > 1]
+    no_decay = [p for n, p in model.named_parameters() if p.ndim <= 1]
+    optimiser = torch.optim.AdamW([{"params": decay, "weight_decay": weight_decay},
+                                   {"params": no_decay, "weight_decay": 0.0}], lr=lr)
+    checkpoint_path = cache_dir / "estimator_checkpoint.pt"
+    first_step, history, seconds_before = 0, [], 0.0
+    if resume and checkpoint_path.is_file():
+        state = torch.load(checkpoint_path, weights_only=True)
+        model.load_state_dict(state["model"])
+        optimiser.load_state_dict(state["optimiser"])
+        first_step, history, seconds_before = state["step"], state["history"], state["seconds"]
+        rng.bit_generator.state = state["numpy_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        log(f"resumed at step {first_step} from {checkpoint_path}")
+    log(f"{len(train)} training renders ({looks} looks), {len(val_indices)} validation frames, "
+        f"{parameter_count(model)} parameters, {steps} steps of {batch}")
+
+    started = time.monotonic()
+    window, window_start = [], time.monotonic()
+    tty = sys.stderr.isatty()
+    for step in range(first_step, steps):
+        model.train()
+        for group in optimiser.param_groups:
+            group["lr"] = _learning_rate(step, steps, lr, warmup)
+        chosen = np.sort(rng.choice(len(train), batch, replace=False))
+        labels = train.labels
+        x, target_maps, target_distances = augment(train_images[chosen], labels["joints_2d"][chosen],
+                                                   labels["distances"][chosen], labels["in_circle"][chosen], rng)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            heatmaps, distances = model(x)
+        heatmap_loss = ((heatmaps.float() - target_maps) ** 2).sum((2, 3)).mean()
+        distance_loss = (distances.float() - target_distances).abs().mean()
+        loss = heatmap_loss + distance_weight * distance_loss
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        window.append((heatmap_loss.item(), distance_loss.item()))
+
+        done = step + 1
+        if done % 50 == 0 or done == steps:
+            rate = len(window) * batch / (time.monotonic() - window_start)
+            line = _progress_line(done, steps, np.mean(window, axis=0), rate, started)
+            sys.stderr.write("\r" + line if tty else line + "\n")
+            sys.stderr.flush()
+            window, window_start = [], time.monotonic()
+        if done % val_every == 0 or done == steps:
+            local, uv = predict_cache(model, val, camera, val_indices)
+            figures = validation_figures(local, uv, val.labels, val_indices)
+            history.append({"step": done, **{k: round(v, 4) for k, v in figures.items() if isinstance(v, float)}})
+            log(("\n" if tty else "") + f"step {done}: val 2D {figures['error_2d_px']:.1f} px, PCK@5% "
+                f"{100 * figures['pck_5_percent']:.1f} %, MPJPE {figures['mpjpe_mm']:.1f} mm, "
+                f"PA-MPJPE {figures['pa_mpjpe_mm']:.1f} mm")
+        if done % checkpoint_every == 0 or done == steps:
+            torch.save({"model": model.state_dict(), "optimiser": optimiser.state_dict(), "step": done,
+                        "history": history, "seconds": seconds_before + time.monotonic() - started,
+                        "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
+                       checkpoint_path)
+    seconds = seconds_before + time.monotonic() - started
+
+    local, uv = predict_cache(model, val, camera, val_indices)
+    figures = validation_figures(local, uv, val.labels, val_indices)
+    dataset_manifest = json.loads((Path(dataset) / "manifest.json").read_text())
+    metadata = {
+        "format": "egoposenet",
+        "config": {k: list(v) if isinstance(v, tuple) else v for k, v in model.config.items()},
+        "parameters": parameter_count(model),
+        "data": {
+            "dataset_manifest_sha256": file_digest(Path(dataset) / "manifest.json"),
+            "train_clips": train.clips, "val_clips": val.clips,
+            "train_renders": len(train), "val_frames": len(val_indices), "looks": looks,
+            "calibration": Path(calibration).name, "calibration_sha256": file_digest(calibration),
+            "mocap_sources": sorted({c["source"] for c in dataset_manifest["clips"] if c["split"] in ("train", "val")}),
+        },
+        "training": {"steps": steps, "batch": batch, "lr": lr, "weight_decay": weight_decay, "warmup": warmup,
+                     "distance_weight": distance_weight, "max_roll_deg": max_roll_deg, "max_zoom": max_zoom,
+                     "seed": seed, "threads": threads, "precision": "bfloat16 autocast, fp32 weights",
+                     "seconds": round(seconds, 1), "history": history},
+        "validation": figures,
+        "git_commit": git_commit(),
+        "torch": str(torch.__version__),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    save_model(model, out / "estimator.pt", metadata)
+    metadata["file_bytes"] = (out / "estimator.pt").stat().st_size
+    (out / "estimator.json").write_text(json.dumps(metadata, indent=2))
+    return metadata
+
+
+def add_train_estimator_command(commands):
+    parser = commands.add_parser("train-estimator", help="train the fisheye pose network on renders of a dataset")
+    parser.add_argument("--data", required=True, help="folder written by `egomocap dataset`")
+    parser.add_argument("--calibration", help="OCamCalib JSON of the rendered camera (default: the Mo2Cap2 rig)")
+    parser.add_argument("--out", required=True, help="folder for estimator.pt and estimator.json")
+    parser.add_argument("--cache", default="data/estimator_cache",
+                        help="folder for the cached renders and the checkpoint (default: data/estimator_cache)")
+    parser.add_argument("--steps", type=int, default=10000)
+    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--looks", type=int, default=2, help="renders of each training frame, each with other "
+                                                             "bodies and scenes (default 2)")
+    parser.add_argument("--distance-weight", type=float, default=20.0)
+    parser.add_argument("--val-every", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--jobs", type=int, default=2, help="render processes (default 2)")
+    parser.add_argument("--config", help='network config as JSON, e.g. \'{"widths": [32, 64, 128, 256]}\'')
+    parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --cache")
+    parser.set_defaults(run=_run_train_estimator)
+
+
+def _run_train_estimator(args):
+    from egomocap.paths import default_calibration
+
+    config = None
+    if args.config:
+        try:
+            config = json.loads(args.config)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"--config is not valid JSON ({err.msg})") from None
+        if not isinstance(config, dict):
+            raise ValueError("--config must be a JSON object")
+    for name in ("steps", "batch", "looks", "val_every", "threads", "jobs"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
+    calibration = args.calibration or default_calibration()
+    metadata = train_estimator(args.data, calibration, args.out, args.cache, steps=args.steps, batch=args.batch,
+                               lr=args.lr, distance_weight=args.distance_weight, looks=args.looks,
+                               val_every=args.val_every, seed=args.seed, threads=args.threads, jobs=args.jobs,
+                               resume=args.resume, config=config)
+    v = metadata["validation"]
+    print(json.dumps({"out": str(Path(args.out) / "estimator.pt"), "file_bytes": metadata["file_bytes"],
+                      "seconds": metadata["training"]["seconds"], "error_2d_px": round(v["error_2d_px"], 2),
+                      "pck_5_percent": round(v["pck_5_percent"], 4), "mpjpe_mm": round(v["mpjpe_mm"], 1),
+                      "pa_mpjpe_mm": round(v["pa_mpjpe_mm"], 1)}))

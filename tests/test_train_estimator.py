@@ -1,0 +1,139 @@
+"""`egomocap train-estimator`: augmentation moves the labels with the image (mirror swapping left
+and right), the render cache is reused only when it matches, and a short run writes a model that
+loads with weights_only, with its record, and resumes from its checkpoint."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from ego_msgs_py.crop import MO2CAP2_CROP
+from ego_msgs_py.fisheye import FisheyeCamera
+from ego_msgs_py.skeleton import JOINT_INDEX
+from egomocap.cli import main
+from egomocap.dataset import build_dataset
+from egomocap.estimator_data import build_cache
+from egomocap.train_estimator import Augmenter, validation_figures
+
+from shared_data import CALIBRATIONS, SHARED_DATA
+
+TRAIN_CLIP = SHARED_DATA / "mocap/cmu_bvh_iclone/subjects/007/007_01.bvh"  # subject 007: train split
+VAL_CLIP = SHARED_DATA / "mocap/cmu_bvh_iclone/subjects/005/005_01.bvh"    # subject 005: val split
+
+
+@pytest.fixture(scope="module")
+def camera():
+    return FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
+
+
+def _dot_image(uv, radius=3):
+    image = np.zeros((256, 256, 3), np.uint8)
+    x, y = MO2CAP2_CROP.fisheye_to_grid(uv, 256)
+    cv2.circle(image, (int(round(x * 16)), int(round(y * 16))), radius * 16, (255, 255, 255), -1, shift=4)
+    return image
+
+
+@pytest.mark.parametrize("roll_deg, zoom, mirror", [(0.0, 1.0, False), (10.0, 1.06, False), (-8.0, 0.93, True)])
+def test_augmented_labels_follow_the_image(camera, roll_deg, zoom, mirror):
+    rng = np.random.default_rng(0)
+    joints = camera.project(np.array([[0.25, 0.35, 0.3]] * 15) + rng.normal(0, 0.1, (15, 3)) * [1, 1, 0])
+    hand = JOINT_INDEX["R_wrist"]
+    augment = Augmenter(camera)
+    angle = np.radians(roll_deg)
+    rotation = zoom * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    maps = rotation @ np.diag([-1.0 if mirror else 1.0, 1.0])
+    augment.geometry = lambda rng, count: (np.repeat(maps[None], count, 0), np.full(count, mirror))
+    x, heatmaps, distances = augment(_dot_image(joints[hand])[None], joints[None], np.arange(15.0)[None],
+                                     np.ones((1, 15), bool), rng)
+    image = x[0].mean(0).numpy()
+    ys, xs = np.nonzero(image > 0.5)
+    dot = MO2CAP2_CROP.grid_to_fisheye(np.array([xs.mean(), ys.mean()]), 256)
+    label = JOINT_INDEX["L_wrist"] if mirror else hand  # a mirrored right wrist looks like a left one
+    peak = MO2CAP2_CROP.heatmap_peaks(heatmaps[0].numpy())[0][label]
+    assert np.linalg.norm(peak - dot) < 6.0  # fisheye pixels: 1.5 px of the 256 input
+    assert distances[0, label] == hand  # the distance travels with its joint
+    assert x.is_contiguous(memory_format=torch.channels_last) and x.shape == (1, 3, 256, 256)
+
+
+def test_validation_figures_on_known_errors(camera):
+    local = np.tile(np.array([[0.1, 0.4, 0.3]]), (4, 15, 1)) + np.random.default_rng(1).normal(0, 0.1, (4, 15, 3))
+    labels = {"joints_2d": camera.project(local), "local": local, "in_circle": np.ones((4, 15), bool),
+              "visible": np.ones((4, 15), bool)}
+    shifted = labels["joints_2d"] + [30.0, 40.0]  # 50 px off: inside PCK@5 % (51.2 px)
+    figures = validation_figures(local + [0.0, 0.0, 0.02], shifted, labels, np.arange(4))
+    assert figures["error_2d_px"] == pytest.approx(50.0) and figures["pck_5_percent"] == 1.0
+    assert figures["mpjpe_mm"] == pytest.approx(20.0) and figures["pa_mpjpe_mm"] < 1e-6
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    """A dataset folder of two real clips cut to 12 frames each (one train, one val subject)."""
+    out = tmp_path_factory.mktemp("tiny_dataset")
+    manifest = build_dataset([TRAIN_CLIP, VAL_CLIP], out, calibration=CALIBRATIONS["mo2cap2"],
+                             progress=lambda line: None)
+    assert sorted(c["split"] for c in manifest["clips"]) == ["train", "val"]
+    for clip in manifest["clips"]:
+        path = out / clip["file"]
+        with np.load(path) as data:
+            arrays = {key: data[key][:12] if data[key].ndim and len(data[key]) > 12 and key != "camera_from_head"
+                      else data[key] for key in data.files}
+        np.savez(path, **arrays)
+        clip["frames"] = 12
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    return out
+
+
+def test_short_training_run_writes_a_loadable_model_and_resumes(tiny_dataset, tmp_path, capsys):
+    cache, out = tmp_path / "cache", tmp_path / "model"
+    args = ["train-estimator", "--data", str(tiny_dataset), "--out", str(out), "--cache", str(cache),
+            "--steps", "2", "--batch", "4", "--looks", "1", "--val-every", "1", "--threads", "1", "--jobs", "1",
+            "--calibration", str(CALIBRATIONS["mo2cap2"])]
+    assert main(args) == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert printed["file_bytes"] < 20e6 and 0 <= printed["pck_5_percent"] <= 1
+    meta = json.loads((out / "estimator.json").read_text())
+    assert meta["data"]["train_clips"] == ["cmu_bvh_iclone_007_01"] and meta["data"]["val_frames"] == 6
+    assert [h["step"] for h in meta["training"]["history"]] == [1, 2]
+    data = torch.load(out / "estimator.pt", weights_only=True)
+    assert data["format"] == "egoposenet" and json.loads(data["metadata"])["validation"] == meta["validation"]
+
+    # Two more steps from the checkpoint, reusing the cached renders.
+    assert main(args[:args.index("--steps") + 1] + ["4"] + args[args.index("--steps") + 2:] + ["--resume"]) == 0
+    log = capsys.readouterr().out
+    assert "reusing 12 cached renders" in log and "resumed at step 2" in log
+    assert [h["step"] for h in json.loads((out / "estimator.json").read_text())["training"]["history"]] == [1, 2, 3, 4]
+
+    # The report of that model on the val renders of both calibrations.
+    report = tmp_path / "report"
+    assert main(["estimator-report", "--data", str(tiny_dataset), "--model", str(out / "estimator.pt"),
+                 "--out", str(report), "--cache", str(cache), "--jobs", "1",
+                 "--calibration", str(CALIBRATIONS["mo2cap2"]), str(CALIBRATIONS["egowholemocap"])]) == 0
+    figures = json.loads((report / "ESTIMATOR.json").read_text())["calibrations"]
+    assert list(figures) == ["mo2cap2_rig_fisheye", "egowholemocap_rig_01_12_fisheye"]
+    assert all(f["frames"] == 12 and 0 <= f["pck_5_percent"] <= 1 for f in figures.values())
+    assert figures["mo2cap2_rig_fisheye"] != figures["egowholemocap_rig_01_12_fisheye"]  # other renders
+    assert "| egowholemocap_rig_01_12_fisheye |" in (report / "ESTIMATOR.md").read_text()
+    picture = cv2.imread(str(report / "ESTIMATOR_val.png"))
+    assert picture.shape[0] == 2 * (384 + 36) and picture.shape[1] == 6 * 384
+
+
+def test_cache_is_rendered_anew_when_its_inputs_change(tiny_dataset, tmp_path):
+    logs = []
+    first = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path, "val", jobs=1, progress=logs.append)
+    first_images = np.array(first.images)
+    again = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path, "val", jobs=1, progress=logs.append)
+    assert "reusing" in logs[-1] and np.array_equal(first.images, again.images)
+    other = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path, "val", seed=5, jobs=1, progress=logs.append)
+    assert "reusing" not in logs[-1] and not np.array_equal(first_images, other.images)
+    assert np.array_equal(first.images, first_images)  # a reader of the old cache keeps its file
+    assert first.images.shape == (12, 256, 256, 3) and first.labels["local"].shape == (12, 15, 3)
+
+
+def test_bad_input_is_one_line(tmp_path, capsys):
+    assert main(["train-estimator", "--data", str(tmp_path), "--out", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err
+    assert "manifest.json" in err and len(err.strip().splitlines()) == 1
+    assert main(["train-estimator", "--data", str(tmp_path), "--out", str(tmp_path / "m"), "--steps", "0"]) == 2
+    assert "--steps must be at least 1" in capsys.readouterr().err
