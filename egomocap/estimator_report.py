@@ -94,7 +94,8 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
              "| calibration | " + " | ".join(label for _, label, _ in TABLE_KEYS) + " |",
              "|---" * (len(TABLE_KEYS) + 1) + "|"]
     for name, figures in report["calibrations"].items():
-        lines.append(f"| {name} | " + " | ".join(fmt.format(figures[key]) for key, _, fmt in TABLE_KEYS) + " |")
+        lines.append(f"| {name} | " + " | ".join("–" if figures[key] is None else fmt.format(figures[key])
+                                               for key, _, fmt in TABLE_KEYS) + " |")
     (out / "ESTIMATOR.md").write_text("\n".join(lines) + "\n")
     return report
 

@@ -146,6 +146,10 @@ def predict_cache(model, cache, camera, indices, batch=64):
     return np.concatenate(local), np.concatenate(uv)
 
 
+def _mean_or_none(values):
+    return float(values.mean()) if values.size else None
+
+
 def validation_figures(local_pred, uv_pred, labels, indices, crop=MO2CAP2_CROP):
     """The README's validation figures: 2D error (fisheye = 1024-crop pixels) and PCK@5 % over joints
     inside the image circle, split by visibility; 3D local MPJPE and PA-MPJPE (mm) over all joints."""
@@ -159,8 +163,8 @@ def validation_figures(local_pred, uv_pred, labels, indices, crop=MO2CAP2_CROP):
         "frames": int(len(indices)),
         "error_2d_px": float(error_px[inside].mean()),
         "error_2d_px_median": float(np.median(error_px[inside])),
-        "error_2d_px_visible": float(error_px[inside & visible].mean()),
-        "error_2d_px_hidden": float(error_px[inside & ~visible].mean()),
+        "error_2d_px_visible": _mean_or_none(error_px[inside & visible]),
+        "error_2d_px_hidden": _mean_or_none(error_px[inside & ~visible]),
         "pck_5_percent": float((error_px[inside] < threshold).mean()),
         "mpjpe_mm": float(joint_mm.mean()),
         "pa_mpjpe_mm": float(1000.0 * np.linalg.norm(aligned - gt_local, axis=-1).mean()),

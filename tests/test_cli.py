@@ -44,6 +44,9 @@ def test_bench_writes_its_figures(tmp_path):
     assert result.returncode == 0, result.stderr
     figures = json.loads((tmp_path / "bench.json").read_text())
     assert figures["renderer_fps"] > 0 and figures["prior_window_ms"] > 0
+    backends = figures["estimator_fps_by_backend"]
+    assert figures["estimator_fps"] == backends["torch_fused_channels_last"] > 0
+    assert backends["onnxruntime"] > 0 and backends["torch_plain_eval"] > 0
     # The paper's configuration (latent 2048, 25 LBFGS iterations) does far more arithmetic.
     assert 0 < figures["optimizer_ms_per_segment"] < figures["paper_config_ms_per_segment"]
     assert figures["paper_to_default_ratio"] > 1

@@ -182,3 +182,17 @@ def test_shipped_model_loads_and_has_its_record(camera):
     assert meta["format"] == "egoposenet" and meta["data"]["val_clips"] and meta["git_commit"]
     assert meta["validation"]["mpjpe_mm"] < 200 and meta["validation"]["pck_5_percent"] > 0.5
     assert estimator_fps(estimator, repeats=2, warmup=1, threads=1) > 0
+
+
+def test_export_command_writes_a_model_the_api_loads(tmp_path, camera, frames, capsys):
+    from egomocap.cli import main
+
+    assert main(["export-estimator", "--format", "onnx", "--out", str(tmp_path)]) == 0
+    description = capsys.readouterr().out.strip()
+    assert description.endswith("estimator.onnx.yaml")
+    exported = load_estimator(description, camera).estimate(frames[:1])
+    shipped = load_estimator("shipped", camera).estimate(frames[:1])
+    np.testing.assert_allclose(exported.local_pose, shipped.local_pose, rtol=1e-5, atol=1e-5)
+    assert main(["export-estimator", "--format", "onnx", "--out", str(tmp_path), "--model", "none.pt"]) == 2
+    err = capsys.readouterr().err
+    assert "none.pt" in err and len(err.strip().splitlines()) == 1

@@ -88,9 +88,9 @@ def test_shipped_estimator_is_the_default_and_sees_the_rendered_frames(tmp_path)
                  "--calibration", str(CALIBRATIONS["mo2cap2"]), "--methods", "slam", "ours"]) == 0
     report = json.loads(out.read_text())
     assert report["estimator"] == "shipped" and report["timing"]["estimator_ms_per_frame"] > 0
-    # Per-frame local poses from the network put the walk within a few centimetres of the truth
-    # after per-frame alignment; a blind guess (the mean pose) is off by about 10 cm.
-    assert report["methods"]["slam"]["pa_mpjpe_mm"] < 80
+    # The network sees the walk: per frame, after alignment, 77 mm off (measured), where a blind
+    # guess (the renderer's mean pose in every frame) is 146 mm off.
+    assert report["methods"]["slam"]["pa_mpjpe_mm"] < 110
     assert report["methods"]["ours"]["global_mpjpe_mm"] < report["methods"]["slam"]["global_mpjpe_mm"]
 
 

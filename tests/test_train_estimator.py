@@ -65,6 +65,7 @@ def test_validation_figures_on_known_errors(camera):
     figures = validation_figures(local + [0.0, 0.0, 0.02], shifted, labels, np.arange(4))
     assert figures["error_2d_px"] == pytest.approx(50.0) and figures["pck_5_percent"] == 1.0
     assert figures["mpjpe_mm"] == pytest.approx(20.0) and figures["pa_mpjpe_mm"] < 1e-6
+    assert figures["error_2d_px_visible"] == pytest.approx(50.0) and figures["error_2d_px_hidden"] is None
 
 
 @pytest.fixture(scope="module")
