@@ -19,7 +19,7 @@ Targets: Gaussian heatmaps (sigma 1.5 cells, as the renderer's, zero for joints 
 circle) on the 64x64 grid, and each joint's distance from the camera. Loss: heatmap squared error
 summed over the map and averaged over joints + ``--distance-weight`` x the mean absolute distance
 error in metres. AdamW, linear warm-up then cosine decay, bfloat16 autocast with channels-last
-(4x the fp32 throughput on a CPU with AVX512-BF16; the loss and the weights stay fp32), seeded.
+(3x the fp32 throughput on a CPU with AVX512-BF16; the loss and the weights stay fp32), seeded.
 A checkpoint goes to the cache folder every ``--checkpoint-every`` steps; ``--resume`` continues.
 
 Output: ``--out DIR`` gets ``estimator.pt`` (config + fp32 weights, loads with weights_only) and

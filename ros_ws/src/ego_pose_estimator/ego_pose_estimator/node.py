@@ -1,7 +1,8 @@
 """ROS 2 node of the pose estimator: declares its parameters, logs them and spins.
 
-The estimator network and its image subscription arrive with the estimator and node-graph
-issues; until then this node only shows its configuration.
+The estimator it will run is :mod:`ego_pose_estimator.estimator` (``load_estimator(model,
+camera)``, then ``estimate(images)``); the image subscription and the publishers arrive with the
+node graph (issue 7). Until then this node only shows its configuration.
 """
 
 import sys
