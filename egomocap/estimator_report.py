@@ -21,20 +21,12 @@ import numpy as np
 
 from ego_msgs_py.skeleton import DRAW_EDGES
 from egomocap.estimator_data import build_cache
-from egomocap.train_estimator import validation_figures
+from egomocap.train_estimator import predict, validation_figures
 
 TILE = 384
 TABLE_KEYS = (("error_2d_px", "2D error (px)", "{:.1f}"), ("pck_5_percent", "PCK@5%", "{:.1%}"),
               ("mpjpe_mm", "MPJPE (mm)", "{:.1f}"), ("pa_mpjpe_mm", "PA-MPJPE (mm)", "{:.1f}"),
               ("error_2d_px_visible", "2D visible (px)", "{:.1f}"), ("error_2d_px_hidden", "2D hidden (px)", "{:.1f}"))
-
-
-def predict(estimator, cache, batch=32):
-    """Estimator outputs on every cached frame: local (N, 15, 3) and its pixels (N, 15, 2): each
-    joint's heatmap peak, which its ray was built on (the image centre for a joint not found)."""
-    local = np.concatenate([estimator.estimate_crops(np.ascontiguousarray(cache.images[start:start + batch])).local_pose
-                            for start in range(0, len(cache), batch)])
-    return local, estimator.camera.project(local.reshape(-1, 3)).reshape(local.shape[:-1] + (2,))
 
 
 def _skeleton(canvas, pixels, colour, thickness):
@@ -76,8 +68,9 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
         if estimator.crop.input_size != 256:
             raise ValueError(f"{model}: the report renders 256x256 crops; this model takes {estimator.crop.input_size}")
         cache = build_cache(dataset, calibration, Path(cache_dir) / name, "val", looks=1, jobs=jobs, progress=progress)
-        local, uv = predict(estimator, cache)
-        figures = validation_figures(local, uv, cache.labels, np.arange(len(cache)), estimator.crop)
+        everything = np.arange(len(cache))
+        local, uv = predict(estimator, cache, everything)
+        figures = validation_figures(local, uv, cache.labels, everything, estimator.crop)
         report["calibrations"][name] = figures
         progress(f"{name}: " + ", ".join(f"{label} {fmt.format(figures[key])}" for key, label, fmt in TABLE_KEYS[:4]))
         if indices is None:  # the same frames in every row: spread over the clips, bodies in view

@@ -39,7 +39,8 @@ import torch
 from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
-from ego_pose_estimator.network import NORM_MEAN, NORM_STD, EgoPoseNet, decode, parameter_count, save_model
+from ego_pose_estimator.estimator import PoseEstimator
+from ego_pose_estimator.network import NORM_MEAN, NORM_STD, EgoPoseNet, parameter_count, save_model
 from egomocap.estimator_data import build_cache, file_digest
 from egomocap.metrics import align
 from egomocap.render.renderer import HEATMAP_SIGMA_CELLS
@@ -128,22 +129,13 @@ class Augmenter:
 
 # --------------------------------------------------------------------------------- validation
 
-def predict_cache(model, cache, camera, indices, batch=64):
-    """Model outputs decoded on cached frames: (EstimatorOutput fields) local (N, 15, 3), uv (N, 15, 2)."""
-    model.eval()
-    local, uv = [], []
-    with torch.inference_mode():
-        for start in range(0, len(indices), batch):
-            chunk = np.sort(indices[start:start + batch])
-            x = torch.from_numpy(np.ascontiguousarray(cache.images[chunk])).permute(0, 3, 1, 2).float()
-            x = ((x / 255.0 - NORM_MEAN) / NORM_STD).contiguous(memory_format=torch.channels_last)
-            heatmaps, distances = model(x)
-            out = decode(heatmaps, distances, camera)
-            peaks = MO2CAP2_CROP.heatmap_peaks(out.heatmaps)[0]
-            peaks[~np.isfinite(peaks).all(-1)] = (camera.cx, camera.cy)  # decode's ray for a joint not found
-            local.append(out.local_pose)
-            uv.append(peaks)
-    return np.concatenate(local), np.concatenate(uv)
+def predict(estimator, cache, indices, batch=32):
+    """An estimator (:class:`~ego_pose_estimator.estimator.PoseEstimator`) on cached frames:
+    local (N, 15, 3) and its pixels (N, 15, 2): each joint's heatmap peak, which its ray was
+    built on (the image centre for a joint not found)."""
+    local = np.concatenate([estimator.estimate_crops(np.ascontiguousarray(cache.images[indices[start:start + batch]]))
+                            .local_pose for start in range(0, len(indices), batch)])
+    return local, estimator.camera.project(local.reshape(-1, 3)).reshape(local.shape[:-1] + (2,))
 
 
 def _mean_or_none(values):
@@ -254,7 +246,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
             sys.stderr.flush()
             window, window_start = [], time.monotonic()
         if done % val_every == 0 or done == steps:
-            local, uv = predict_cache(model, val, camera, val_indices)
+            local, uv = predict(PoseEstimator.from_network(model, camera, prepare=False), val, val_indices)
             figures = validation_figures(local, uv, val.labels, val_indices)
             history.append({"step": done, **{k: round(v, 4) for k, v in figures.items() if isinstance(v, float)}})
             log(("\n" if tty else "") + f"step {done}: val 2D {figures['error_2d_px']:.1f} px, PCK@5% "
@@ -267,7 +259,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
                        checkpoint_path)
     seconds = seconds_before + time.monotonic() - started
 
-    local, uv = predict_cache(model, val, camera, val_indices)
+    local, uv = predict(PoseEstimator.from_network(model, camera, prepare=False), val, val_indices)
     figures = validation_figures(local, uv, val.labels, val_indices)
     dataset_manifest = json.loads((Path(dataset) / "manifest.json").read_text())
     metadata = {
