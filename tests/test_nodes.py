@@ -11,7 +11,7 @@ import yaml
 
 from ego_global_optimizer.node import DEFAULT_PARAMETERS as OPTIMIZER_DEFAULTS
 from ego_pose_estimator.node import DEFAULT_PARAMETERS as ESTIMATOR_DEFAULTS
-from shared_data import REPO
+from shared_data import CALIBRATIONS, REPO
 
 INSTALL = REPO / "ros_ws" / "install"
 VENV_BIN = Path(sys.executable).parent
@@ -68,7 +68,8 @@ def test_colcon_installed_node_starts_with_its_params_file_and_stops_on_ctrl_c(p
     _, config, _ = NODES[package]
     params = INSTALL / package / "share" / package / "config" / config
     assert params.exists(), f"colcon did not install {params}"
-    proc = ros2_run(processes, package, "--params-file", str(params), "-p", "qos_depth:=7")
+    proc = ros2_run(processes, package, "--params-file", str(params), "-p", "qos_depth:=7",
+                    "-p", f"calibration:={CALIBRATIONS['mo2cap2']}")
     wait_for_output(processes, proc, "parameters:")
     wait_for_output(processes, proc, "qos_depth")
     assert "= 7" in processes.output(proc)
@@ -80,8 +81,9 @@ def test_colcon_installed_node_starts_with_its_params_file_and_stops_on_ctrl_c(p
 @pytest.mark.parametrize("package", sorted(NODES))
 def test_pip_installed_node_starts(processes, package):
     console_script, _, _ = NODES[package]
-    proc = processes.start([str(VENV_BIN / console_script), "--ros-args", "-p", "calibration:=/x.json"])
-    wait_for_output(processes, proc, "'/x.json'")
+    calibration = str(CALIBRATIONS["egowholemocap"])
+    proc = processes.start([str(VENV_BIN / console_script), "--ros-args", "-p", f"calibration:={calibration}"])
+    wait_for_output(processes, proc, repr(calibration))
     assert processes.interrupt(proc) == 0
 
 

@@ -48,6 +48,13 @@ def run_node(node_class, args=None):
         print(f"{node_class.__name__}: error: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except (KeyboardInterrupt, Exception):
+        # Ctrl-C while the node was starting (loading a model, say) invalidates the context, and
+        # whatever rcl call came next fails: a clean stop, not an error.
+        if rclpy.ok():
+            raise
+        rclpy.try_shutdown()
+        return 0
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

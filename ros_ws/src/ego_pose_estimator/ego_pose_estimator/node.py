@@ -1,16 +1,25 @@
-"""ROS 2 node of the pose estimator: declares its parameters, logs them and spins.
+"""ROS 2 node of the pose estimator: fisheye images in, heatmaps and the local 3D pose out.
 
-The estimator it will run is :mod:`ego_pose_estimator.estimator` (``load_estimator(model,
-camera)``, then ``estimate(images)``); the image subscription and the publishers arrive with the
-node graph (issue 7). Until then this node only shows its configuration.
+Subscribes to ``input_topic`` (sensor_msgs/Image mono8, rgb8 or bgr8, or CompressedImage jpeg or
+png with ``input_type: compressed``), runs :mod:`ego_pose_estimator.estimator` on each frame and
+publishes ``/ego/heatmaps`` (15 stacked 32FC1 maps) and ``/ego/local_pose`` (PoseArray, camera
+frame) with the source image's header. The callback only hands the message to a worker thread
+through a one-slot mailbox: when frames come faster than the estimator runs, the newest is kept
+and the skipped ones are counted and logged. A frame that cannot be used (unknown encoding,
+wrong size for the calibration, undecodable data) is logged with the reason and the node goes on.
 """
 
 import sys
+import threading
+from pathlib import Path
 
 from rclpy.node import Node
+from geometry_msgs.msg import PoseArray
+from sensor_msgs.msg import CompressedImage, Image
 
-from ego_msgs_py import topics
-from ego_msgs_py.node_support import declare_parameters, log_parameters, run_node
+from ego_msgs_py import convert, topics
+from ego_msgs_py.latest import LatestOnly
+from ego_msgs_py.node_support import ParameterError, declare_parameters, log_parameters, run_node
 
 # Mirrored in config/pose_estimator.yaml (a test keeps the two equal).
 DEFAULT_PARAMETERS = {
@@ -23,6 +32,34 @@ DEFAULT_PARAMETERS = {
     "threads": 2,
     "qos_depth": topics.IMAGE_DEPTH,
 }
+SKIP_REPORT_S = 5.0
+
+
+def check_parameters(values):
+    """ParameterError naming the first parameter the node cannot use."""
+    if values["input_type"] not in ("raw", "compressed"):
+        raise ParameterError(f"parameter 'input_type' must be raw or compressed, got {values['input_type']!r}")
+    if values["device"] != "cpu":
+        raise ParameterError(f"parameter 'device' must be cpu (the estimator runs on the CPU), got {values['device']!r}")
+    for name in ("threads", "qos_depth"):
+        if values[name] < 1:
+            raise ParameterError(f"parameter '{name}' must be at least 1, got {values[name]}")
+    if not values["calibration"]:
+        raise ParameterError("parameter 'calibration' is required: the OCamCalib JSON file of the fisheye camera")
+    if not Path(values["calibration"]).is_file():
+        raise ParameterError(f"parameter 'calibration': {values['calibration']}: no such file")
+
+
+def image_to_rgb(msg):
+    """An Image or CompressedImage -> (H, W, 3) RGB or (H, W) mono uint8; MessageError if unusable."""
+    if isinstance(msg, CompressedImage):
+        return convert.compressed_to_numpy(msg, "rgb8")
+    array = convert.image_to_numpy(msg)
+    if msg.encoding == "32FC1":
+        raise convert.MessageError("image encoding '32FC1' is not a camera image (expected mono8, rgb8 or bgr8)")
+    import cv2
+
+    return cv2.cvtColor(array, cv2.COLOR_BGR2RGB) if msg.encoding == "bgr8" else array
 
 
 class PoseEstimatorNode(Node):
@@ -30,6 +67,56 @@ class PoseEstimatorNode(Node):
         super().__init__("ego_pose_estimator")
         self.parameters = declare_parameters(self, DEFAULT_PARAMETERS)
         log_parameters(self, self.parameters)
+        check_parameters(self.parameters)
+        p = self.parameters
+        from ego_msgs_py.fisheye import FisheyeCamera
+        from ego_pose_estimator.estimator import load_estimator
+
+        try:
+            camera = FisheyeCamera.from_file(p["calibration"])
+            self.estimator = load_estimator(p["model"], camera, threads=p["threads"])
+        except ValueError as err:
+            raise ParameterError(str(err)) from None
+        self.heatmaps_pub = self.create_publisher(Image, topics.HEATMAPS, topics.qos(topics.IMAGE_DEPTH))
+        self.pose_pub = self.create_publisher(PoseArray, topics.LOCAL_POSE, topics.qos(topics.POSE_DEPTH))
+        kind = CompressedImage if p["input_type"] == "compressed" else Image
+        self.topic = p["input_topic"]
+        self.mailbox = LatestOnly()
+        self.create_subscription(kind, self.topic, self.mailbox.put, topics.qos(p["qos_depth"], p["reliable_input"]))
+        self.processed, self.rejected, self._skipped_reported = 0, 0, 0
+        self.create_timer(SKIP_REPORT_S, self._report_skipped)
+        self.worker = threading.Thread(target=self._work, name="estimator", daemon=True)
+        self.worker.start()
+        self.get_logger().info(f"estimating {p['input_type']} images from {self.topic} with model {p['model']}")
+
+    def _work(self):
+        while True:
+            msg = self.mailbox.take()
+            if msg is None:
+                return
+            try:
+                out = self.estimator.estimate(image_to_rgb(msg))
+            except ValueError as err:  # MessageError and the estimator's image checks
+                self.rejected += 1
+                self.get_logger().error(f"{self.topic}: frame at {convert.stamp_to_seconds(msg.header.stamp):.3f} s "
+                                        f"skipped: {err}", throttle_duration_sec=2.0)
+                continue
+            self.heatmaps_pub.publish(convert.heatmaps_to_image(out.heatmaps[0], msg.header))
+            self.pose_pub.publish(convert.joints_to_pose_array(out.local_pose[0], msg.header))
+            self.processed += 1
+
+    def _report_skipped(self):
+        skipped = self.mailbox.skipped
+        if skipped > self._skipped_reported:
+            self.get_logger().warning(f"{self.topic}: skipped {skipped - self._skipped_reported} frames in the last "
+                                      f"{SKIP_REPORT_S:.0f} s (the estimator is slower than the camera; "
+                                      f"{skipped} in all, {self.processed} estimated)")
+            self._skipped_reported = skipped
+
+    def destroy_node(self):
+        self.mailbox.close()
+        self.worker.join(timeout=5.0)
+        return super().destroy_node()
 
 
 def main(args=None):

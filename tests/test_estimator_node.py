@@ -1,0 +1,163 @@
+"""The estimator node over real DDS (a separate process on loopback): rendered frames in, heatmaps
+and local poses out with the source header and the API's values; unusable frames are logged and
+skipped while the node keeps running; compressed input; the newest-frame mailbox."""
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseArray
+from sensor_msgs.msg import CompressedImage, Image
+
+from ego_msgs_py import convert, topics
+from ego_msgs_py.fisheye import FisheyeCamera
+from ego_msgs_py.latest import LatestOnly
+from ego_pose_estimator.estimator import load_estimator
+
+from shared_data import CALIBRATIONS
+
+NODE = Path(sys.executable).parent / "ego-pose-estimator"
+
+
+def test_mailbox_keeps_the_newest_and_counts_what_it_skipped():
+    box = LatestOnly()
+    for item in range(4):
+        box.put(item)
+    assert box.take(0.1) == 3 and box.skipped == 3
+    assert box.take(0.05) is None  # empty: waits, then gives up
+    taker = threading.Thread(target=lambda: setattr(taker, "got", box.take(5.0)))
+    taker.start()
+    box.put("late")
+    taker.join(5.0)
+    assert taker.got == "late" and box.skipped == 3
+    box.close()
+    assert box.take(5.0) is None
+
+
+@pytest.fixture(scope="module")
+def frame():
+    from egomocap.headcam import HeadCamera
+    from egomocap.render import FisheyeRenderer
+    from egomocap.render.body import MEAN_LOCAL_POSE
+    from egomocap.render.scene import standing_world_from_camera
+
+    renderer = FisheyeRenderer.from_file(CALIBRATIONS["mo2cap2"])
+    return renderer.render(MEAN_LOCAL_POSE, HeadCamera().camera_from_head(),
+                           standing_world_from_camera(MEAN_LOCAL_POSE), 0, "full").image
+
+
+class Peer:
+    """An in-test node: publishes camera frames, collects the estimator's outputs by stamp."""
+
+    def __init__(self, message_type, topic):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("estimator_peer", context=self.context)
+        self.publisher = self.node.create_publisher(message_type, topic, topics.qos(topics.IMAGE_DEPTH))
+        self.heatmaps, self.poses = {}, {}
+        self.node.create_subscription(Image, topics.HEATMAPS, lambda m: self.heatmaps.setdefault(self._key(m), m),
+                                      topics.qos(topics.IMAGE_DEPTH))
+        self.node.create_subscription(PoseArray, topics.LOCAL_POSE, lambda m: self.poses.setdefault(self._key(m), m),
+                                      topics.qos(topics.POSE_DEPTH))
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    @staticmethod
+    def _key(msg):
+        return round(convert.stamp_to_seconds(msg.header.stamp), 6)
+
+    def spin_until(self, condition, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not condition():
+            self.executor.spin_once(timeout_sec=0.05)
+        return condition()
+
+    def connected(self, timeout=30):
+        return self.spin_until(lambda: self.publisher.get_subscription_count() >= 1
+                               and self.node.count_publishers(topics.LOCAL_POSE) >= 1
+                               and self.node.count_publishers(topics.HEATMAPS) >= 1, timeout)
+
+    def send(self, msg, stamp, timeout=20):
+        """Publish ``msg`` stamped ``stamp`` s; True once both outputs for it arrived."""
+        msg.header = convert.make_header(stamp, topics.CAMERA_FRAME)
+        self.publisher.publish(msg)
+        key = round(stamp, 6)
+        return self.spin_until(lambda: key in self.heatmaps and key in self.poses, timeout)
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def wait_for_log(processes, proc, text, timeout=30):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and text not in processes.output(proc):
+        assert proc.poll() is None, processes.output(proc)
+        time.sleep(0.1)
+    assert text in processes.output(proc), processes.output(proc)
+
+
+def test_node_estimates_rendered_frames_and_survives_bad_ones(processes, frame):
+    node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}"])
+    wait_for_log(processes, node, "estimating raw images")
+    peer = Peer(Image, topics.IMAGE_RAW)
+    try:
+        assert peer.connected(), processes.output(node)
+        assert peer.send(convert.numpy_to_image(frame, "rgb8"), 1.0), processes.output(node)
+        heatmaps = convert.image_to_heatmaps(peer.heatmaps[1.0])
+        joints = convert.pose_array_to_joints(peer.poses[1.0])
+        assert peer.poses[1.0].header.frame_id == topics.CAMERA_FRAME
+        expected = load_estimator("shipped", FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])).estimate(frame)
+        np.testing.assert_allclose(heatmaps, expected.heatmaps[0], rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(joints, expected.local_pose[0], rtol=1e-4, atol=1e-5)
+
+        # Unusable frames: each logged with its reason; the node goes on.
+        assert not peer.send(convert.numpy_to_image(np.zeros((1024, 1280), np.float32), "32FC1"), 2.0, timeout=3)
+        wait_for_log(processes, node, "image encoding '32FC1' is not a camera image")
+        assert not peer.send(convert.numpy_to_image(np.zeros((480, 640, 3), np.uint8), "rgb8"), 3.0, timeout=3)
+        wait_for_log(processes, node, "is 640x480 px, expected 1280x1024")
+        bgr = convert.numpy_to_image(np.ascontiguousarray(frame[..., ::-1]), "bgr8")
+        assert peer.send(bgr, 4.0), processes.output(node)
+        np.testing.assert_allclose(convert.pose_array_to_joints(peer.poses[4.0]), joints, atol=1e-6)
+        assert node.poll() is None
+    finally:
+        peer.close()
+    assert processes.interrupt(node) == 0
+    assert "Traceback" not in processes.output(node)
+
+
+def test_node_takes_compressed_frames(processes, frame):
+    node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}",
+                            "-p", "input_type:=compressed", "-p", f"input_topic:={topics.IMAGE_COMPRESSED}"])
+    wait_for_log(processes, node, "estimating compressed images")
+    peer = Peer(CompressedImage, topics.IMAGE_COMPRESSED)
+    try:
+        assert peer.connected(), processes.output(node)
+        png = convert.numpy_to_compressed(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR), "png")
+        assert peer.send(png, 5.0), processes.output(node)
+        expected = load_estimator("shipped", FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])).estimate(frame)
+        np.testing.assert_allclose(convert.pose_array_to_joints(peer.poses[5.0]), expected.local_pose[0], atol=1e-5)
+    finally:
+        peer.close()
+    assert processes.interrupt(node) == 0
+
+
+@pytest.mark.parametrize("args, problem", [
+    ([], "parameter 'calibration' is required"),
+    (["-p", "calibration:=/none.json"], "/none.json: no such file"),
+    (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "input_type:=h264"], "'input_type' must be raw or compressed"),
+    (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "device:=cuda"], "'device' must be cpu"),
+    (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "model:=/none.pt"], "/none.pt: no such model file"),
+])
+def test_unusable_parameters_stop_the_node_with_one_line(args, problem):
+    import subprocess
+
+    result = subprocess.run([str(NODE), "--ros-args", *args], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and problem in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr
