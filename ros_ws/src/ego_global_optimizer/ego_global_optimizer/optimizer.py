@@ -47,7 +47,7 @@ import torch
 
 from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.skeleton import NUM_JOINTS, PARENTS
-from ego_msgs_py.transforms import make_transform, matrix_to_quaternion, quaternion_to_matrix, slerp
+from ego_msgs_py.transforms import interpolate_transform
 
 from .priors import WINDOW, from_prior_frame, prior_frames, to_prior_frame
 
@@ -301,17 +301,12 @@ def fill_camera_poses(cam_to_world, last_known=None):
         after = [k for k in known if k > i]
         if before and after:
             a, b = before[-1], after[0]
-            poses[i] = _interpolate_pose(poses[a], poses[b], (i - a) / (b - a))
+            poses[i] = interpolate_transform(poses[a], poses[b], (i - a) / (b - a))
             source[t] = "interpolated"
         else:
             poses[i] = poses[before[-1] if before else after[0]]
             source[t] = "held"
     return poses[offset:], source
-
-
-def _interpolate_pose(a, b, fraction):
-    rotation = quaternion_to_matrix(slerp(matrix_to_quaternion(a[:3, :3]), matrix_to_quaternion(b[:3, :3]), fraction))
-    return make_transform(rotation, (1 - fraction) * a[:3, 3] + fraction * b[:3, 3])
 
 
 # --------------------------------------------------------------------------------- sequences

@@ -109,3 +109,10 @@ def slerp(q0, q1, weight):
     w1 = np.where(nearly_equal, weight, np.sin(weight * angle) / safe_sin)
     q = w0 * q0 + w1 * q1
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def interpolate_transform(a, b, fraction):
+    """The rigid transform ``fraction`` of the way from ``a`` to ``b`` (4, 4): slerp of the
+    rotation, linear in the translation."""
+    rotation = quaternion_to_matrix(slerp(matrix_to_quaternion(a[:3, :3]), matrix_to_quaternion(b[:3, :3]), fraction))
+    return make_transform(rotation, (1 - fraction) * a[:3, 3] + fraction * b[:3, 3])
