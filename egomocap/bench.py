@@ -109,8 +109,8 @@ def estimator_figures(calibration, repeats=9, frames=40, threads=2):
     from ego_pose_estimator.network import load_model
 
     camera = FisheyeCamera.from_file(calibration)
-    shipped = load_estimator("shipped", camera)
     network = load_model(SHIPPED_MODEL)
+    shipped = PoseEstimator.from_network(network, camera, "shipped")  # what load_estimator("shipped") builds
     plain = PoseEstimator.from_network(network, camera, "plain eval", prepare=False)
     with tempfile.TemporaryDirectory() as folder:
         onnx = load_estimator(export_model(network, folder, "onnx"), camera, threads=threads)

@@ -116,16 +116,8 @@ class Augmenter:
         swap = list(MIRROR)
         uv[mirror], valid[mirror], distances[mirror] = uv[mirror][:, swap], valid[mirror][:, swap], \
             distances[mirror][:, swap]
-        return x, self.heatmaps(uv, valid), torch.from_numpy(distances)
-
-    def heatmaps(self, uv, valid):
-        xy = self.crop.fisheye_to_grid(uv, self.crop.heatmap_size).astype(np.float32)
-        cells = np.arange(self.crop.heatmap_size, dtype=np.float32)
-        scale = np.float32(-0.5 / HEATMAP_SIGMA_CELLS ** 2)
-        gx = np.exp(scale * (cells - xy[..., 0:1]) ** 2) * valid[..., None]
-        gy = np.exp(scale * (cells - xy[..., 1:2]) ** 2)
-        return torch.from_numpy(gy[..., :, None] * gx[..., None, :])
-
+        return x, torch.from_numpy(self.crop.gaussian_heatmaps(uv, HEATMAP_SIGMA_CELLS, valid)), \
+            torch.from_numpy(distances)
 
 # --------------------------------------------------------------------------------- validation
 

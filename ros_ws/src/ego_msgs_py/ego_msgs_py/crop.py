@@ -67,15 +67,15 @@ class CropGeometry:
         return image[y0:y0 + self.crop_size, x0:x0 + self.crop_size]
 
     def gaussian_heatmaps(self, uv, sigma_cells=1.0, valid=None):
-        """Ground-truth heatmaps (J, S, S), S = heatmap_size: a Gaussian of ``sigma_cells`` around
-        each joint's fisheye pixel, peak 1 at the exact sub-cell position; all zeros for a joint
-        marked not ``valid`` (e.g. outside the image circle)."""
+        """Ground-truth heatmaps (..., J, S, S), S = heatmap_size, of fisheye pixels (..., J, 2): a
+        Gaussian of ``sigma_cells`` around each joint's pixel, peak 1 at the exact sub-cell
+        position; all zeros for a joint marked not ``valid`` (..., J) (e.g. outside the image circle)."""
         xy = self.fisheye_to_grid(uv, self.heatmap_size)
         idx = np.arange(self.heatmap_size, dtype=np.float64)
         # Separable: one exp per row and per column instead of per cell: twice as fast, the same float32 values.
-        gx = np.exp(-(idx[None, :] - xy[:, 0, None]) ** 2 / (2.0 * sigma_cells ** 2))
-        gy = np.exp(-(idx[None, :] - xy[:, 1, None]) ** 2 / (2.0 * sigma_cells ** 2))
-        maps = gy[:, :, None] * gx[:, None, :]
+        gx = np.exp(-(idx - xy[..., 0, None]) ** 2 / (2.0 * sigma_cells ** 2))
+        gy = np.exp(-(idx - xy[..., 1, None]) ** 2 / (2.0 * sigma_cells ** 2))
+        maps = gy[..., :, None] * gx[..., None, :]
         if valid is not None:
             maps[~np.asarray(valid, dtype=bool)] = 0.0
         return maps.astype(np.float32)

@@ -83,7 +83,7 @@ class PoseEstimatorNode(Node):
         self.topic = p["input_topic"]
         self.mailbox = LatestOnly()
         self.create_subscription(kind, self.topic, self.mailbox.put, topics.qos(p["qos_depth"], p["reliable_input"]))
-        self.processed, self.rejected, self._skipped_reported = 0, 0, 0
+        self.processed, self.rejected, self._reported = 0, 0, (0, 0)
         self.create_timer(SKIP_REPORT_S, self._report_skipped)
         self.worker = threading.Thread(target=self._work, name="estimator", daemon=True)
         self.worker.start()
@@ -106,12 +106,14 @@ class PoseEstimatorNode(Node):
             self.processed += 1
 
     def _report_skipped(self):
-        skipped = self.mailbox.skipped
-        if skipped > self._skipped_reported:
-            self.get_logger().warning(f"{self.topic}: skipped {skipped - self._skipped_reported} frames in the last "
-                                      f"{SKIP_REPORT_S:.0f} s (the estimator is slower than the camera; "
-                                      f"{skipped} in all, {self.processed} estimated)")
-            self._skipped_reported = skipped
+        """Every SKIP_REPORT_S: what was skipped since the last report (the per-frame errors are throttled)."""
+        skipped, rejected = self.mailbox.skipped, self.rejected
+        if (skipped, rejected) != self._reported:
+            self.get_logger().warning(
+                f"{self.topic}: in the last {SKIP_REPORT_S:.0f} s {skipped - self._reported[0]} frames skipped "
+                f"(the estimator is slower than the camera) and {rejected - self._reported[1]} unusable; "
+                f"{skipped} and {rejected} in all, {self.processed} estimated")
+            self._reported = (skipped, rejected)
 
     def destroy_node(self):
         self.mailbox.close()
