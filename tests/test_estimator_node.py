@@ -125,7 +125,7 @@ def test_node_estimates_rendered_frames_and_survives_bad_ones(processes, frame):
         bgr = convert.numpy_to_image(np.ascontiguousarray(frame[..., ::-1]), "bgr8")
         assert peer.send(bgr, 4.0), processes.output(node)
         np.testing.assert_allclose(convert.pose_array_to_joints(peer.poses[4.0]), joints, atol=1e-6)
-        wait_for_log(processes, node, "and 2 unusable; 0 and 2 in all", timeout=15)  # the periodic count
+        wait_for_log(processes, node, "0 and 2 in all", timeout=15)  # the periodic count, whichever 5 s window each fell in
         assert node.poll() is None
     finally:
         peer.close()
