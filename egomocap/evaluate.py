@@ -153,24 +153,32 @@ def cached_estimator(model, calibration, threads=None):
     return _ESTIMATORS[key]
 
 
-def rendered_estimates(estimator, local, cam_to_world, name, seed=0, batch=16):
-    """The estimator run on the clip's frames as the head-mounted camera sees them: each frame
-    rendered (one body and scene per clip, as `egomocap render`) directly at the model's input
-    crop, then :meth:`PoseEstimator.estimate_crops`. Returns (EstimatorOutput, network ms per
-    frame: preprocessing from the crop, inference and decoding, not the rendering)."""
-    from ego_pose_estimator.output import EstimatorOutput
+def rendered_crops(camera, crop, local, cam_to_world, name, seed=0, batch=16):
+    """The clip's frames as the head-mounted camera sees them, rendered (one body and scene per
+    clip, as `egomocap render`) directly at the network crop ``crop``: yields (first frame index,
+    (B, S, S, 3) uint8 RGB crops) for batches of up to ``batch`` frames. `egomocap bag make`
+    writes the same renders, so a live run sees what the offline eval sees."""
     from egomocap.render import FisheyeRenderer
     from egomocap.render.cli import frame_rng, sequence_look
 
-    renderer = FisheyeRenderer(estimator.camera, crop=estimator.crop)
+    renderer = FisheyeRenderer(camera, crop=crop)
     shape, appearance = sequence_look(seed, name, cam_to_world)
     camera_from_head = HeadCamera().camera_from_head()
-    parts, seconds = [], 0.0
     for start in range(0, len(local), batch):
         frames = range(start, min(start + batch, len(local)))
-        crops = np.stack([renderer.render(local[i], camera_from_head, cam_to_world[i], frame_rng(seed, name, i),
-                                          estimator.crop.input_size, appearance=appearance, shape=shape).image
-                          for i in frames])
+        yield start, np.stack([renderer.render(local[i], camera_from_head, cam_to_world[i], frame_rng(seed, name, i),
+                                               crop.input_size, appearance=appearance, shape=shape).image
+                               for i in frames])
+
+
+def rendered_estimates(estimator, local, cam_to_world, name, seed=0, batch=16):
+    """The estimator run on :func:`rendered_crops` of the clip with
+    :meth:`PoseEstimator.estimate_crops`. Returns (EstimatorOutput, network ms per frame:
+    preprocessing from the crop, inference and decoding, not the rendering)."""
+    from ego_pose_estimator.output import EstimatorOutput
+
+    parts, seconds = [], 0.0
+    for _, crops in rendered_crops(estimator.camera, estimator.crop, local, cam_to_world, name, seed, batch):
         began = time.perf_counter()
         parts.append(estimator.estimate_crops(crops))
         seconds += time.perf_counter() - began

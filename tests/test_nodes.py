@@ -97,8 +97,20 @@ def test_parameter_of_the_wrong_type_is_one_clear_line(package):
     assert "Traceback" not in result.stderr
 
 
+def flattened(parameters, prefix=""):
+    """Nested YAML parameters as rclpy names them: {"a": {"b": 1}} -> {"a.b": 1}."""
+    flat = {}
+    for name, value in parameters.items():
+        if isinstance(value, dict):
+            flat.update(flattened(value, f"{prefix}{name}."))
+        else:
+            flat[f"{prefix}{name}"] = value
+    return flat
+
+
 @pytest.mark.parametrize("package", sorted(NODES))
 def test_config_file_holds_exactly_the_node_defaults(package):
     _, config, defaults = NODES[package]
     data = yaml.safe_load((REPO / "ros_ws" / "src" / package / "config" / config).read_text())
-    assert data == {package: {"ros__parameters": defaults}}
+    assert list(data) == [package] and list(data[package]) == ["ros__parameters"]
+    assert flattened(data[package]["ros__parameters"]) == defaults

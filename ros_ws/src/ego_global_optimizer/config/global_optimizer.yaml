@@ -1,15 +1,32 @@
 # Parameters of `ros2 run ego_global_optimizer node` (pass with --ros-args --params-file).
+# The defaults are the offline benchmark's (`egomocap eval`), so live and offline runs agree.
 ego_global_optimizer:
   ros__parameters:
-    local_prior: shipped      # "shipped" or a prior checkpoint file
+    local_prior: shipped      # "shipped" or a prior file of `egomocap train-prior`
     global_prior: shipped
     calibration: ""           # OCamCalib JSON of the fisheye camera (required)
-    segment_length: 10        # frames per optimised segment
+    segment_length: 10        # frames per optimised segment (the motion priors' window)
     segment_overlap: 2        # frames shared by consecutive segments
+    iterations: 3             # LBFGS iterations per stage and segment
+    scale_mode: metric        # metric (odometry in metres) or body (estimate a monocular SLAM's scale)
     pose_source: odometry     # odometry (nav_msgs/Odometry) or pose (geometry_msgs/PoseStamped)
     odometry_topic: /ego/camera/odom
     pose_topic: /ego/camera/pose
     pose_tolerance_s: 0.05    # how far from a camera pose sample a frame may be interpolated
-    scale_mode: metric        # metric (odometry in metres) or estimate (unknown monocular scale)
+    pose_wait_s: 0.2          # how long a frame waits for odometry at its stamp before going on without
+    idle_flush_s: 1.0         # no frame for this long: the stream ended, its last frames are given out
     world_frame: world
+    threads: 1                # torch threads of the optimisation
     qos_depth: 50
+    diagnostics_period_s: 1.0
+    local_weights:            # the local stage's energy terms (tuned on val by `egomocap tune`)
+      reprojection: 0.16
+      pose: 1.0
+      smooth: 8.0
+      bone: 8.0
+      continuity: 0.0625
+    global_weights:           # the global stage's
+      pose: 1.0
+      smooth: 16.0
+      bone: 4.0
+      continuity: 0.015625

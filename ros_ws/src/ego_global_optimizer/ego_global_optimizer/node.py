@@ -1,32 +1,103 @@
-"""ROS 2 node of the global optimiser: declares its parameters, logs them and spins.
+"""ROS 2 node of the global optimiser: estimator outputs and camera odometry in, the optimised
+skeleton in the world out, one message per input frame.
 
-The optimisation it will run is the ROS-free library ``optimizer.py`` (``SequenceOptimizer``:
-frames in, per-frame results out); wiring it to the topics lands with the node-graph issue, and
-until then this node only shows its configuration.
+Subscribes to ``/ego/heatmaps`` and ``/ego/local_pose`` (paired by stamp) and to the camera pose
+(``/ego/camera/odom`` nav_msgs/Odometry, or ``/ego/camera/pose`` PoseStamped with ``pose_source:
+pose``). :class:`~ego_global_optimizer.live.LiveOptimizer` queues them; a worker thread runs the
+segment optimisation, so the subscriptions keep flowing while a segment is optimised, and
+publishes for every frame, stamped with that frame's stamp:
+
+- ``/ego/global_pose`` (PoseArray, world frame; no poses when no camera pose was ever known),
+- ``/ego/local_pose/optimized`` (PoseArray, the source's camera frame),
+- ``/ego/global_skeleton`` (MarkerArray for RViz / Foxglove).
+
+``/diagnostics`` (diagnostic_msgs/DiagnosticArray) says every ``diagnostics_period_s`` what came
+in and went out: input rates, segment times, frames unmatched, out of order, without odometry.
+Unusable messages are logged with the reason and the node goes on.
 """
 
 import sys
+import threading
+from dataclasses import replace
+from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray, PoseStamped
+from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from sensor_msgs.msg import Image
+from visualization_msgs.msg import MarkerArray
 
-from ego_msgs_py import topics
-from ego_msgs_py.node_support import declare_parameters, log_parameters, run_node
+from ego_msgs_py import convert, topics
+from ego_msgs_py.node_support import ParameterError, ThrottledLog, declare_parameters, log_parameters, run_node
 
-# Mirrored in config/global_optimizer.yaml (a test keeps the two equal).
-DEFAULT_PARAMETERS = {
-    "local_prior": "shipped",
-    "global_prior": "shipped",
-    "calibration": "",
-    "segment_length": 10,
-    "segment_overlap": 2,
-    "pose_source": "odometry",
-    "odometry_topic": topics.CAMERA_ODOM,
-    "pose_topic": topics.CAMERA_POSE,
-    "pose_tolerance_s": 0.05,
-    "scale_mode": "metric",
-    "world_frame": topics.WORLD_FRAME,
-    "qos_depth": topics.POSE_DEPTH,
-}
+from .live import LiveOptimizer, StreamSettings
+from .optimizer import OptimizerConfig, SequenceOptimizer
+from .priors import load_motion_prior
+
+_LOCAL_TERMS = ("reprojection", "pose", "smooth", "bone", "continuity")
+_GLOBAL_TERMS = ("pose", "smooth", "bone", "continuity")
+
+
+def _default_parameters():
+    config, stream = OptimizerConfig(), StreamSettings()
+    values = {
+        "local_prior": "shipped",
+        "global_prior": "shipped",
+        "calibration": "",
+        "segment_length": config.segment_length,
+        "segment_overlap": config.overlap,
+        "iterations": config.iterations,
+        "scale_mode": config.scale_mode,
+        "pose_source": "odometry",
+        "odometry_topic": topics.CAMERA_ODOM,
+        "pose_topic": topics.CAMERA_POSE,
+        "pose_tolerance_s": stream.pose_tolerance_s,
+        "pose_wait_s": stream.pose_wait_s,
+        "idle_flush_s": stream.idle_flush_s,
+        "world_frame": topics.WORLD_FRAME,
+        "threads": 1,
+        "qos_depth": topics.POSE_DEPTH,
+        "diagnostics_period_s": 1.0,
+    }
+    values.update({f"local_weights.{t}": getattr(config.local_weights, t) for t in _LOCAL_TERMS})
+    values.update({f"global_weights.{t}": getattr(config.global_weights, t) for t in _GLOBAL_TERMS})
+    return values
+
+
+# The defaults are those of the offline benchmark (OptimizerConfig), so a live run and
+# `egomocap eval` of the same inputs agree. Mirrored in config/global_optimizer.yaml (a test keeps
+# the two equal).
+DEFAULT_PARAMETERS = _default_parameters()
+
+
+def optimizer_config(values):
+    """OptimizerConfig and StreamSettings of the node's parameters; ParameterError naming the
+    first one the optimiser cannot use."""
+    def checked(build, **kwargs):
+        try:
+            return build(**kwargs)
+        except ValueError as err:
+            raise ParameterError(f"parameters: {err}") from None
+
+    for name in ("pose_source", "scale_mode"):
+        allowed = {"pose_source": ("odometry", "pose"), "scale_mode": ("metric", "body")}[name]
+        if values[name] not in allowed:
+            raise ParameterError(f"parameter '{name}' must be one of {', '.join(allowed)}, got {values[name]!r}")
+    for name in ("threads", "qos_depth"):
+        if values[name] < 1:
+            raise ParameterError(f"parameter '{name}' must be at least 1, got {values[name]}")
+    if not values["diagnostics_period_s"] > 0:
+        raise ParameterError(f"parameter 'diagnostics_period_s' must be positive, got {values['diagnostics_period_s']}")
+    default = OptimizerConfig()
+    local = replace(default.local_weights, **{t: values[f"local_weights.{t}"] for t in _LOCAL_TERMS})
+    world = replace(default.global_weights, **{t: values[f"global_weights.{t}"] for t in _GLOBAL_TERMS})
+    config = checked(OptimizerConfig, segment_length=values["segment_length"], overlap=values["segment_overlap"],
+                     iterations=values["iterations"], scale_mode=values["scale_mode"],
+                     local_weights=local, global_weights=world)
+    stream = checked(StreamSettings, pose_tolerance_s=values["pose_tolerance_s"], pose_wait_s=values["pose_wait_s"],
+                     idle_flush_s=values["idle_flush_s"])
+    return config, stream
 
 
 class GlobalOptimizerNode(Node):
@@ -34,6 +105,132 @@ class GlobalOptimizerNode(Node):
         super().__init__("ego_global_optimizer")
         self.parameters = declare_parameters(self, DEFAULT_PARAMETERS)
         log_parameters(self, self.parameters)
+        p = self.parameters
+        config, stream = optimizer_config(p)
+        if not p["calibration"]:
+            raise ParameterError("parameter 'calibration' is required: the OCamCalib JSON file of the fisheye camera")
+        if not Path(p["calibration"]).is_file():
+            raise ParameterError(f"parameter 'calibration': {p['calibration']}: no such file")
+        import torch
+
+        from ego_msgs_py.fisheye import FisheyeCamera
+
+        torch.set_num_threads(p["threads"])
+        try:
+            camera = FisheyeCamera.from_file(p["calibration"])
+            local_prior = load_motion_prior(p["local_prior"], "local")
+            global_prior = load_motion_prior(p["global_prior"], "global")
+        except ValueError as err:
+            raise ParameterError(str(err)) from None
+        self.live = LiveOptimizer(SequenceOptimizer(camera, local_prior, global_prior, config), stream)
+        self.world_frame = p["world_frame"]
+        self.log = ThrottledLog(self.get_logger())
+
+        depth = p["qos_depth"]
+        self.global_pub = self.create_publisher(PoseArray, topics.GLOBAL_POSE, topics.qos(depth))
+        self.local_pub = self.create_publisher(PoseArray, topics.LOCAL_POSE_OPTIMIZED, topics.qos(depth))
+        self.skeleton_pub = self.create_publisher(MarkerArray, topics.GLOBAL_SKELETON, topics.qos(topics.MARKER_DEPTH))
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.qos(10))
+        self.create_subscription(Image, topics.HEATMAPS, self._on_heatmaps, topics.qos(depth))
+        self.create_subscription(PoseArray, topics.LOCAL_POSE, self._on_local_pose, topics.qos(depth))
+        if p["pose_source"] == "odometry":
+            self.pose_topic = p["odometry_topic"]
+            self.create_subscription(Odometry, self.pose_topic, self._on_camera_pose,
+                                     topics.qos(topics.ODOMETRY_DEPTH))
+        else:
+            self.pose_topic = p["pose_topic"]
+            self.create_subscription(PoseStamped, self.pose_topic, self._on_camera_pose,
+                                     topics.qos(topics.ODOMETRY_DEPTH))
+        self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
+        self._wake = threading.Event()
+        self._stopping = False
+        self.worker = threading.Thread(target=self._work, name="optimizer", daemon=True)
+        self.worker.start()
+        self.get_logger().info(f"optimising {topics.HEATMAPS} + {topics.LOCAL_POSE} with camera poses from "
+                               f"{self.pose_topic} into {topics.GLOBAL_POSE}")
+
+    # ------------------------------------------------------------------ inputs
+
+    def _reject(self, topic, msg, err):
+        self.log.error(f"{topic}: message at {convert.stamp_to_seconds(msg.header.stamp):.3f} s skipped: {err}")
+
+    def _on_heatmaps(self, msg):
+        try:
+            self.live.add_heatmaps(convert.stamp_to_seconds(msg.header.stamp), convert.image_to_heatmaps(msg),
+                                   msg.header)
+        except ValueError as err:  # MessageError too
+            self._reject(topics.HEATMAPS, msg, err)
+        self._wake.set()
+
+    def _on_local_pose(self, msg):
+        try:
+            self.live.add_local_pose(convert.stamp_to_seconds(msg.header.stamp), convert.pose_array_to_joints(msg),
+                                     msg.header)
+        except ValueError as err:
+            self._reject(topics.LOCAL_POSE, msg, err)
+        self._wake.set()
+
+    def _on_camera_pose(self, msg):
+        to_matrix = convert.odometry_to_matrix if isinstance(msg, Odometry) else convert.pose_stamped_to_matrix
+        stamp = convert.stamp_to_seconds(msg.header.stamp)
+        try:
+            matrix = to_matrix(msg)
+        except ValueError as err:  # NaN or a zero quaternion
+            self.live.refuse_camera_pose()
+            self.log.error(f"{self.pose_topic}: sample at {stamp:.3f} s refused: {err}")
+            return
+        try:
+            note = self.live.add_camera_pose(stamp, matrix)
+        except ValueError as err:
+            self.log.error(f"{self.pose_topic}: sample refused: {err}")
+            return
+        if note:
+            self.get_logger().warning(f"{self.pose_topic}: {note}")
+        self._wake.set()
+
+    # ------------------------------------------------------------------ optimisation and outputs
+
+    def _work(self):
+        while not self._stopping:
+            self._wake.wait(0.01)  # also wakes for the odometry wait and the idle flush
+            self._wake.clear()
+            try:
+                results = self.live.process()
+            except Exception as err:  # an optimiser failure must not end the stream silently
+                self.log.error(f"segment optimisation failed: {err!r}")
+                continue
+            for result in results:
+                self._publish(result)
+
+    def _publish(self, result):
+        header = result.source
+        world_header = convert.make_header(0.0, self.world_frame)
+        world_header.stamp = header.stamp
+        if result.pose_source == "none":
+            self.global_pub.publish(PoseArray(header=world_header))
+            self.log.warning(f"{topics.GLOBAL_POSE}: no camera pose known yet from {self.pose_topic}: "
+                                        "frames published without poses")
+        else:
+            self.global_pub.publish(convert.joints_to_pose_array(result.world, world_header))
+            self.skeleton_pub.publish(convert.joints_to_marker_array(result.world, world_header))
+        self.local_pub.publish(convert.joints_to_pose_array(result.local, header))
+
+    def _publish_diagnostics(self):
+        warn, message, figures = self.live.report()
+        status = DiagnosticStatus(level=DiagnosticStatus.WARN if warn else DiagnosticStatus.OK,
+                                  name="ego_global_optimizer: stream", hardware_id="ego_mocap", message=message,
+                                  values=[KeyValue(key=k, value=f"{v:g}") for k, v in figures.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(msg)
+        if warn:
+            self.log.warning(f"{topics.GLOBAL_POSE}: {message}")
+
+    def destroy_node(self):
+        self._stopping = True
+        self._wake.set()
+        self.worker.join(timeout=5.0)
+        return super().destroy_node()
 
 
 def main(args=None):

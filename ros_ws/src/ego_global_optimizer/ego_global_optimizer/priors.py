@@ -28,6 +28,7 @@ Representations (:func:`to_prior_frame`):
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -36,6 +37,7 @@ from torch import nn
 from ego_msgs_py.skeleton import JOINT_INDEX, NUM_JOINTS
 from ego_msgs_py.transforms import heading_frame
 
+SHIPPED_PRIORS = Path(__file__).resolve().parent / "models"
 WINDOW = 10
 FEATURES = NUM_JOINTS * 3
 KINDS = ("local", "global_first_camera", "global_gravity")
@@ -357,6 +359,16 @@ class MotionPrior(nn.Module):
     def save(self, path):
         torch.save({"format": "egomocap-motion-prior-1", "kind": self.kind, "config": self.config,
                     "metadata": self.metadata, "state_dict": self.state_dict()}, path)
+
+
+def load_motion_prior(name, stage):
+    """The prior a node parameter names for the ``stage`` (local or global): "shipped" (the
+    packaged one) or a prior file of that stage."""
+    path = SHIPPED_PRIORS / f"{stage}_prior.pt" if name == "shipped" else Path(name)
+    prior = load_prior(path)
+    if (prior.kind == "local") != (stage == "local"):
+        raise ValueError(f"motion prior {path}: a {prior.kind} prior, not one for the {stage} stage")
+    return prior
 
 
 def load_prior(path):

@@ -1,6 +1,9 @@
 """Helpers shared by the graph's nodes (rclpy only; the cores stay ROS-free)."""
 
+import re
 import sys
+import threading
+import time
 
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
@@ -31,6 +34,39 @@ def log_parameters(node, values):
     width = max(len(name) for name in values)
     lines = [f"  {name.ljust(width)} = {value!r}" for name, value in sorted(values.items())]
     node.get_logger().info("parameters:\n" + "\n".join(lines))
+
+
+class ThrottledLog:
+    """Log each kind of problem at most once per ``period_s``, with how many of that kind were
+    not logged since: rclpy's throttling is per call site, which would hide a second kind of
+    error behind the first. A message's kind is its text without the numbers in it."""
+
+    def __init__(self, logger, period_s=2.0):
+        self.logger, self.period_s = logger, period_s
+        self._last = {}  # kind -> (time logged, suppressed since)
+        self._lock = threading.Lock()
+
+    def error(self, text):
+        text = self._admit(text)
+        if text:
+            self.logger.error(text)  # rclpy fixes a call site's severity: one call site per level
+
+    def warning(self, text):
+        text = self._admit(text)
+        if text:
+            self.logger.warning(text)
+
+    def _admit(self, text):
+        """The text to log now, or None while its kind is throttled."""
+        kind = re.sub(r"\d+(\.\d+)?", "#", text)
+        now = time.monotonic()
+        with self._lock:
+            logged, suppressed = self._last.get(kind, (None, 0))
+            if logged is not None and now - logged < self.period_s:
+                self._last[kind] = (logged, suppressed + 1)
+                return None
+            self._last[kind] = (now, 0)
+        return text + (f" ({suppressed} more like it not logged)" if suppressed else "")
 
 
 def run_node(node_class, args=None):

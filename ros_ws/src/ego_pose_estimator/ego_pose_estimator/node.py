@@ -19,7 +19,7 @@ from sensor_msgs.msg import CompressedImage, Image
 
 from ego_msgs_py import convert, topics
 from ego_msgs_py.latest import LatestOnly
-from ego_msgs_py.node_support import ParameterError, declare_parameters, log_parameters, run_node
+from ego_msgs_py.node_support import ParameterError, ThrottledLog, declare_parameters, log_parameters, run_node
 
 # Mirrored in config/pose_estimator.yaml (a test keeps the two equal).
 DEFAULT_PARAMETERS = {
@@ -82,6 +82,7 @@ class PoseEstimatorNode(Node):
         kind = CompressedImage if p["input_type"] == "compressed" else Image
         self.topic = p["input_topic"]
         self.mailbox = LatestOnly()
+        self.log = ThrottledLog(self.get_logger())
         self.create_subscription(kind, self.topic, self.mailbox.put, topics.qos(p["qos_depth"], p["reliable_input"]))
         self.processed, self.rejected, self._reported = 0, 0, (0, 0)
         self.create_timer(SKIP_REPORT_S, self._report_skipped)
@@ -98,8 +99,7 @@ class PoseEstimatorNode(Node):
                 out = self.estimator.estimate(image_to_rgb(msg))
             except ValueError as err:  # MessageError and the estimator's image checks
                 self.rejected += 1
-                self.get_logger().error(f"{self.topic}: frame at {convert.stamp_to_seconds(msg.header.stamp):.3f} s "
-                                        f"skipped: {err}", throttle_duration_sec=2.0)
+                self.log.error(f"{self.topic}: frame at {convert.stamp_to_seconds(msg.header.stamp):.3f} s skipped: {err}")
                 continue
             self.heatmaps_pub.publish(convert.heatmaps_to_image(out.heatmaps[0], msg.header))
             self.pose_pub.publish(convert.joints_to_pose_array(out.local_pose[0], msg.header))

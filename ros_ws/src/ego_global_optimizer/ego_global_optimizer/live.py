@@ -1,0 +1,284 @@
+"""The optimiser node's core, ROS-free: estimator outputs and camera poses in, as they arrive from
+their topics; optimised frames out, each exactly once and in order.
+
+:class:`LiveOptimizer` joins the pieces the node needs around
+:class:`~ego_global_optimizer.optimizer.SequenceOptimizer`:
+
+- the heatmaps and local pose of one image come as two messages: :class:`FramePairer` pairs them
+  by stamp (halves that never find their partner are counted as unmatched);
+- each paired frame then waits, at most ``pose_wait_s`` (wall time), for the camera pose at its
+  stamp from :class:`OdometryBuffer` (tracked or interpolated); a frame that gets none goes on
+  without one and the optimiser fills it (held or interpolated), so no frame is dropped for want
+  of odometry;
+- a stream that goes quiet for ``idle_flush_s`` (end of a bag, a stopped camera or estimator)
+  is flushed: its last frames are optimised and given out, and what comes next is a new stream;
+- stamps that jump back by more than ``stream_jump_s`` (a bag played again, a restarted camera)
+  start a new stream, of frames and of odometry; a frame older than the previous one by less
+  than that cannot be optimised in order and is counted as out of order.
+
+The ``add_*`` methods are called from subscription callbacks and only queue; :meth:`process` does
+the optimisation and is meant for one worker thread, so the subscriptions keep flowing while a
+segment is optimised. Counters for the node's diagnostics are in :attr:`counts`.
+"""
+
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ego_msgs_py.crop import MO2CAP2_CROP
+from ego_msgs_py.skeleton import NUM_JOINTS
+
+from .odometry import FramePairer, OdometryBuffer
+
+HEATMAPS_SHAPE = (NUM_JOINTS, MO2CAP2_CROP.heatmap_size, MO2CAP2_CROP.heatmap_size)
+
+
+@dataclass(frozen=True)
+class StreamSettings:
+    pose_tolerance_s: float = 0.05  # OdometryBuffer: how far from a pose sample a frame may be interpolated
+    pose_match_s: float = 1e-3      # a sample this close to a stamp is the pose at that stamp
+    pose_wait_s: float = 0.2        # how long a frame waits for odometry at its stamp
+    idle_flush_s: float = 1.0       # no new frame for this long: the stream ended, flush it
+    stream_jump_s: float = 1.0      # stamps going back further than this: a new stream
+
+    def __post_init__(self):
+        for name in ("pose_tolerance_s", "pose_match_s", "pose_wait_s", "idle_flush_s", "stream_jump_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive (got {getattr(self, name)})")
+        if self.pose_match_s > self.pose_tolerance_s:
+            raise ValueError(f"pose_match_s ({self.pose_match_s}) must not exceed pose_tolerance_s "
+                             f"({self.pose_tolerance_s})")
+
+
+@dataclass
+class LiveResult:
+    stamp: float                # seconds, as paired
+    source: object              # what the caller passed with the frame (the node: the image header)
+    local: np.ndarray           # (15, 3) optimised, camera frame
+    world: np.ndarray           # (15, 3) world frame; NaN when no camera pose was ever known
+    pose_source: str            # tracked | interpolated | held | none
+    scale: float
+    paired_at: float            # clock time the frame was complete (both halves in)
+
+
+@dataclass
+class _Waiting:
+    stamp: float
+    heatmaps: np.ndarray
+    local_pose: np.ndarray
+    source: object
+    paired_at: float
+
+
+_NEW_STREAM = object()  # queue marker: flush the current stream before the frames after it
+
+
+class LiveOptimizer:
+    def __init__(self, optimizer, settings=StreamSettings(), clock=time.monotonic, odometry_keep_s=10.0):
+        self.optimizer = optimizer  # SequenceOptimizer; touched only by process()
+        self.settings = settings
+        self.clock = clock
+        self._odometry_keep_s = odometry_keep_s
+        self._lock = threading.Lock()
+        self._pairer = FramePairer()
+        self._odometry = self._new_odometry()
+        self._queue = deque()
+        self._last_paired = None       # stamp of the latest frame queued
+        self._last_arrival = None      # clock time of the latest frame queued
+        self._sources = {}             # optimiser frame index -> (source, paired_at) until given out
+        self._pushed = 0               # frames given to the optimiser in this stream
+        self._given_out = 0
+        self.counts = Counter()
+        self.segment_ms = deque(maxlen=100)   # compute time of the recent segments
+        self.wait_ms = deque(maxlen=250)      # paired -> given out, the recent frames
+        self._last_report = (None, Counter())
+
+    def _new_odometry(self):
+        s = self.settings
+        return OdometryBuffer(s.pose_tolerance_s, s.pose_match_s, self._odometry_keep_s)
+
+    # ------------------------------------------------------------------ inputs (any thread)
+
+    def add_heatmaps(self, stamp, heatmaps, source=None):
+        self._add_half(stamp, "heatmaps", heatmaps, source)
+
+    def add_local_pose(self, stamp, local_pose, source=None):
+        self._add_half(stamp, "local_pose", local_pose, source)
+
+    def _add_half(self, stamp, kind, value, source):
+        value = np.asarray(value, dtype=np.float32 if kind == "heatmaps" else np.float64)
+        expected = HEATMAPS_SHAPE if kind == "heatmaps" else (NUM_JOINTS, 3)
+        if value.shape != expected or not np.isfinite(value).all():
+            with self._lock:
+                self.counts[f"{kind}_refused"] += 1
+            shape = "x".join(map(str, value.shape))
+            raise ValueError(f"{kind.replace('_', ' ')} at {stamp:.3f} s refused: expected finite "
+                             f"{'x'.join(map(str, expected))}, got {shape}"
+                             + ("" if value.shape != expected else " with non-finite values"))
+        with self._lock:
+            self.counts[kind] += 1
+            paired = self._pairer.add(stamp, kind, (value, source))
+            self.counts["unmatched"] = self._pairer.unmatched
+            if paired is None:
+                return
+            stamp, (heatmaps, _), (local_pose, source) = paired  # the local pose header is the frame's
+            if self._last_paired is not None and stamp <= self._last_paired:
+                if self._last_paired - stamp <= self.settings.stream_jump_s:
+                    self.counts["out_of_order"] += 1
+                    return
+                self._queue.append(_NEW_STREAM)
+            now = self.clock()
+            self._queue.append(_Waiting(stamp, heatmaps, local_pose, source, now))
+            self._last_paired, self._last_arrival = stamp, now
+            self.counts["frames_in"] += 1
+
+    def add_camera_pose(self, stamp, cam_to_world):
+        """Add an odometry sample. Returns a note for the log when it started a new odometry
+        stream (stamps back by more than ``stream_jump_s``); ValueError for a sample that is
+        refused (not finite, not rigid, not newer than the last), which is counted."""
+        with self._lock:
+            self.counts["odometry"] += 1
+            note = None
+            stamps = self._odometry.stamps
+            if stamps and stamps[-1] - stamp > self.settings.stream_jump_s:
+                note = f"odometry went back {stamps[-1] - stamp:.3f} s: a new odometry stream"
+                self._odometry = self._new_odometry()
+                self.counts["odometry_restarts"] += 1
+            try:
+                self._odometry.add(stamp, cam_to_world)
+            except ValueError:
+                self.counts["odometry_refused"] += 1
+                raise
+            return note
+
+    def refuse_camera_pose(self):
+        """Count an odometry message that could not even be read as a pose."""
+        with self._lock:
+            self.counts["odometry"] += 1
+            self.counts["odometry_refused"] += 1
+
+    # ------------------------------------------------------------------ optimisation (one worker)
+
+    def pending(self):
+        """Frames queued or inside the optimiser, not yet given out."""
+        with self._lock:
+            return sum(isinstance(item, _Waiting) for item in self._queue) + self._pushed - self._given_out
+
+    def process(self):
+        """Optimise what is ready; returns the frames given out (LiveResult, in order)."""
+        results = []
+        for item in self._take_ready():
+            if item is _NEW_STREAM:
+                results += self._flush()
+                self.counts["streams"] += 1
+                continue
+            frame, pose = item
+            self._sources[self._pushed] = (frame.source, frame.paired_at)
+            self._pushed += 1
+            began = time.perf_counter()
+            done = self.optimizer.push(frame.heatmaps, frame.local_pose, pose, stamp=frame.stamp)
+            if done:
+                self.segment_ms.append(1000.0 * (time.perf_counter() - began))
+                self.counts["segments"] += 1
+            results += self._given(done)
+        if self._pushed > self._given_out and self._idle():
+            results += self._flush()
+        return results
+
+    def _idle(self):
+        with self._lock:
+            return not self._queue and self.clock() - self._last_arrival > self.settings.idle_flush_s
+
+    def _take_ready(self):
+        """Queue items whose camera pose is settled: (frame, pose or None), and stream markers."""
+        ready = []
+        with self._lock:
+            now = self.clock()
+            while self._queue:
+                item = self._queue[0]
+                if item is _NEW_STREAM:
+                    ready.append(self._queue.popleft())
+                    continue
+                answer = self._odometry.pose_at(item.stamp)
+                if answer.status == "pending" and now - item.paired_at <= self.settings.pose_wait_s:
+                    break
+                self._queue.popleft()
+                self.counts[f"odometry_{answer.status}"] += 1
+                ready.append((item, answer.pose))
+        return ready
+
+    def _flush(self):
+        """The stream's last frames; the optimiser then starts a new stream (bone lengths, scale
+        and continuity start afresh)."""
+        began = time.perf_counter()
+        done = self.optimizer.flush()
+        if done:
+            self.segment_ms.append(1000.0 * (time.perf_counter() - began))
+            self.counts["segments"] += 1
+            self.counts["flushes"] += 1
+        results = self._given(done)
+        self._pushed = self._given_out = 0
+        return results
+
+    def _given(self, frames):
+        now = self.clock()
+        out = []
+        for frame in frames:
+            source, paired_at = self._sources.pop(frame.index)
+            out.append(LiveResult(frame.stamp, source, frame.local, frame.world, frame.pose_source, frame.scale,
+                                  paired_at))
+            self.wait_ms.append(1000.0 * (now - paired_at))
+            self.counts[f"pose_{frame.pose_source}"] += 1
+        self._given_out += len(frames)
+        self.counts["frames_out"] += len(frames)
+        return out
+
+    # ------------------------------------------------------------------ diagnostics
+
+    def report(self):
+        """What happened since the last report: (warn, message, figures) where ``warn`` says
+        frames were lost, went without a camera pose or stopped coming, and ``figures`` maps
+        names to numbers (input rates in Hz, recent segment and wait times in ms, totals)."""
+        now = self.clock()
+        with self._lock:
+            counts = Counter(self.counts)
+            pending = sum(isinstance(item, _Waiting) for item in self._queue) + self._pushed - self._given_out
+        last_time, last = self._last_report
+        self._last_report = (now, counts)
+        elapsed = now - last_time if last_time is not None else None
+        new = counts - last
+
+        def rate(name):
+            return round(new[name] / elapsed, 2) if elapsed else 0.0
+
+        def percentile(values, q):
+            return round(float(np.percentile(values, q)), 2) if values else 0.0
+
+        no_pose = new["odometry_missing"] + new["odometry_pending"]
+        lost = new["unmatched"] + new["out_of_order"] + new["heatmaps_refused"] + new["local_pose_refused"]
+        figures = {
+            "heatmaps_hz": rate("heatmaps"), "local_pose_hz": rate("local_pose"), "odometry_hz": rate("odometry"),
+            "frames_out_hz": rate("frames_out"),
+            "segment_ms_p50": percentile(self.segment_ms, 50), "segment_ms_max": percentile(self.segment_ms, 100),
+            "frame_wait_ms_p50": percentile(self.wait_ms, 50), "frame_wait_ms_p95": percentile(self.wait_ms, 95),
+            "frames_pending": pending, "frames_in": counts["frames_in"], "frames_out": counts["frames_out"],
+            "unmatched_halves": counts["unmatched"], "out_of_order_frames": counts["out_of_order"],
+            "refused_inputs": counts["heatmaps_refused"] + counts["local_pose_refused"],
+            "odometry_refused": counts["odometry_refused"],
+            "frames_without_odometry": counts["odometry_missing"] + counts["odometry_pending"],
+            "frames_pose_interpolated": counts["pose_interpolated"], "frames_pose_held": counts["pose_held"],
+            "frames_without_world_pose": counts["pose_none"], "streams_flushed": counts["flushes"],
+        }
+        problems = []
+        if lost:
+            problems.append(f"{lost} frames lost (unmatched, out of order or refused)")
+        if no_pose:
+            problems.append(f"{no_pose} frames without odometry at their stamp")
+        if new["odometry_refused"]:
+            problems.append(f"{new['odometry_refused']} odometry samples refused")
+        idle = "waiting for frames" if not new["frames_in"] and pending == 0 else f"{figures['frames_out_hz']:g} frames/s"
+        message = "; ".join(problems) or idle
+        return bool(problems), message, figures

@@ -1,0 +1,162 @@
+"""The optimiser node over real DDS (a separate process on loopback), fed by an in-test peer as
+the estimator node and a SLAM system would: one /ego/global_pose per frame with the frame's stamp,
+equal to the offline optimisation; bad and stopped odometry logged and survived; diagnostics."""
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import Image
+from visualization_msgs.msg import MarkerArray
+
+from ego_global_optimizer.optimizer import OptimizerConfig, optimize_sequence
+from ego_global_optimizer.priors import load_motion_prior
+from ego_msgs_py import convert, topics
+from ego_msgs_py.crop import MO2CAP2_CROP
+from ego_msgs_py.fisheye import FisheyeCamera
+from egomocap.dataset import egocentric_clip
+
+from shared_data import CALIBRATIONS, SHARED_DATA
+
+NODE = Path(sys.executable).parent / "ego-global-optimizer"
+WALK = SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc"
+T0 = 1_700_000_000.0
+FRAMES = 40
+
+
+@pytest.fixture(scope="module")
+def walk():
+    camera = FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
+    clip, local, cam_to_world = egocentric_clip(WALK)
+    local, cam_to_world = local[:FRAMES].astype(np.float64), cam_to_world[:FRAMES]
+    rng = np.random.default_rng(9)
+    uv = camera.project(local.reshape(-1, 3)).reshape(-1, 15, 2) + rng.normal(0.0, 8.0, (FRAMES, 15, 2))
+    init = camera.unproject(uv.reshape(-1, 2), np.linalg.norm(local, axis=-1).ravel()).reshape(local.shape)
+    heatmaps = np.stack([MO2CAP2_CROP.gaussian_heatmaps(frame, 1.5) for frame in uv]).astype(np.float32)
+    return {"camera": camera, "heatmaps": heatmaps, "init": init, "cam_to_world": cam_to_world}
+
+
+class Peer:
+    """Publishes estimator outputs and odometry; collects the optimiser's outputs."""
+
+    def __init__(self):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("optimizer_peer", context=self.context)
+        depth = topics.POSE_DEPTH
+        self.heatmaps = self.node.create_publisher(Image, topics.HEATMAPS, topics.qos(depth))
+        self.local = self.node.create_publisher(PoseArray, topics.LOCAL_POSE, topics.qos(depth))
+        self.odometry = self.node.create_publisher(Odometry, topics.CAMERA_ODOM, topics.qos(topics.ODOMETRY_DEPTH))
+        self.received = {topics.GLOBAL_POSE: [], topics.LOCAL_POSE_OPTIMIZED: [], topics.GLOBAL_SKELETON: [],
+                         topics.DIAGNOSTICS: []}
+        for topic, kind in ((topics.GLOBAL_POSE, PoseArray), (topics.LOCAL_POSE_OPTIMIZED, PoseArray),
+                            (topics.GLOBAL_SKELETON, MarkerArray), (topics.DIAGNOSTICS, DiagnosticArray)):
+            self.node.create_subscription(kind, topic, self.received[topic].append, topics.qos(200))
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not condition():
+            self.executor.spin_once(timeout_sec=0.02)
+        return condition()
+
+    def connected(self, timeout=30):
+        return self.spin_until(lambda: self.heatmaps.get_subscription_count() >= 1
+                               and self.odometry.get_subscription_count() >= 1
+                               and self.node.count_publishers(topics.GLOBAL_POSE) >= 1, timeout)
+
+    def send_frame(self, walk, i, stamp, odometry=None, nan_odometry=False):
+        if odometry is not None:
+            msg = convert.matrix_to_odometry(odometry, convert.make_header(stamp, topics.WORLD_FRAME),
+                                             topics.CAMERA_FRAME)
+            if nan_odometry:  # what a SLAM system that lost track may send
+                msg.pose.pose.position.x = float("nan")
+            self.odometry.publish(msg)
+        header = convert.make_header(stamp, topics.CAMERA_FRAME)
+        self.heatmaps.publish(convert.heatmaps_to_image(walk["heatmaps"][i], header))
+        self.local.publish(convert.joints_to_pose_array(walk["init"][i], header))
+        self.spin_until(lambda: False, 0.04)  # 25 fps
+
+    def stamps(self, topic):
+        return [convert.stamp_to_seconds(m.header.stamp) for m in self.received[topic]]
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def wait_for_log(processes, proc, text, timeout=30):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and text not in processes.output(proc):
+        assert proc.poll() is None, processes.output(proc)
+        time.sleep(0.1)
+    assert text in processes.output(proc), processes.output(proc)
+
+
+def test_node_publishes_one_optimised_pose_per_frame_and_survives_bad_odometry(processes, walk):
+    node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}",
+                            "-p", "idle_flush_s:=0.5"])
+    wait_for_log(processes, node, "optimising")
+    peer = Peer()
+    stamps = T0 + np.arange(FRAMES) / 25.0
+    try:
+        assert peer.connected(), processes.output(node)
+        # First stream: every frame with its odometry.
+        for i in range(20):
+            peer.send_frame(walk, i, stamps[i], walk["cam_to_world"][i])
+        assert peer.spin_until(lambda: len(peer.received[topics.GLOBAL_POSE]) == 20, 20), processes.output(node)
+        live = np.stack([convert.pose_array_to_joints(m) for m in peer.received[topics.GLOBAL_POSE]])
+        offline = optimize_sequence(walk["camera"], load_motion_prior("shipped", "local"),
+                                    load_motion_prior("shipped", "global"), walk["heatmaps"][:20], walk["init"][:20],
+                                    walk["cam_to_world"][:20], OptimizerConfig())
+        np.testing.assert_allclose(live, offline.world, atol=1e-4)  # torch threads may differ: sub-mm
+        assert peer.stamps(topics.GLOBAL_POSE) == pytest.approx(list(stamps[:20]), abs=1e-9)
+        assert {m.header.frame_id for m in peer.received[topics.GLOBAL_POSE]} == {topics.WORLD_FRAME}
+        assert {m.header.frame_id for m in peer.received[topics.LOCAL_POSE_OPTIMIZED]} == {topics.CAMERA_FRAME}
+
+        # Second stream: a NaN sample, a stale one, then odometry stops for frames 26-33 and comes back.
+        for i in range(20, FRAMES):
+            odometry = None if 26 <= i < 34 else walk["cam_to_world"][i]
+            if i == 22:
+                peer.odometry.publish(convert.matrix_to_odometry(
+                    walk["cam_to_world"][i], convert.make_header(stamps[10], topics.WORLD_FRAME)))
+            peer.send_frame(walk, i, stamps[i], odometry, nan_odometry=i == 23)
+        assert peer.spin_until(lambda: len(peer.received[topics.GLOBAL_POSE]) == FRAMES
+                               and len(peer.received[topics.LOCAL_POSE_OPTIMIZED]) == FRAMES, 20), processes.output(node)
+        assert peer.stamps(topics.GLOBAL_POSE) == pytest.approx(list(stamps), abs=1e-9)
+        assert all(len(m.poses) == 15 for m in peer.received[topics.GLOBAL_POSE])
+        wait_for_log(processes, node, "is not newer than the last sample")
+        wait_for_log(processes, node, "is not finite")
+
+        assert peer.spin_until(lambda: any(
+            {kv.key: kv.value for kv in d.status[0].values}.get("frames_out") == str(FRAMES)
+            for d in peer.received[topics.DIAGNOSTICS]), 5)
+        figures = {kv.key: float(kv.value) for kv in peer.received[topics.DIAGNOSTICS][-1].status[0].values}
+        assert figures["odometry_refused"] == 2 and figures["frames_without_odometry"] >= 8
+        assert figures["frames_in"] == FRAMES and figures["segment_ms_p50"] > 0
+        assert node.poll() is None
+    finally:
+        peer.close()
+    assert processes.interrupt(node) == 0
+    assert "Traceback" not in processes.output(node)
+
+
+def test_bad_parameters_are_one_clear_line(processes):
+    import subprocess
+
+    for args, message in ((["-p", "segment_length:=8"], "segment_length must be 10"),
+                          (["-p", "pose_source:=gps"], "parameter 'pose_source' must be one of odometry, pose"),
+                          (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "local_prior:=/no/such.pt"],
+                           "motion prior /no/such.pt: cannot load")):
+        result = subprocess.run([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}", *args],
+                                capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+        assert "Traceback" not in result.stderr
