@@ -11,9 +11,12 @@ import sys
 
 import numpy as np
 
+from egomocap.bags import add_bag_commands
 from egomocap.bench import add_bench_command
 from egomocap.dataset import add_dataset_command
+from egomocap.demo import add_demo_command
 from egomocap.estimator_report import add_estimator_report_command
+from egomocap.graph import add_launch_command
 from egomocap.evaluate import add_eval_commands
 from egomocap.prior_tools import add_prior_command
 from egomocap.render.cli import add_render_command
@@ -86,17 +89,19 @@ def build_parser():
     add_prior_command(commands)
     add_eval_commands(commands)
     add_bench_command(commands)
+    add_bag_commands(commands)
+    add_launch_command(commands)
+    add_demo_command(commands)
     return parser
 
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
     try:
-        args.run(args)
+        return args.run(args) or 0
     except (UsageError, ValueError, OSError) as err:
         print(f"egomocap {args.command}: error: {err}", file=sys.stderr)
         return 2
-    return 0
 
 
 if __name__ == "__main__":

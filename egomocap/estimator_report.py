@@ -114,6 +114,5 @@ def _run_estimator_report(args):
     for calibration in calibrations:
         if not Path(calibration).is_file():
             raise ValueError(f"calibration {calibration}: no such file")
-    report = estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs)
+    estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs)
     print((Path(args.out) / "ESTIMATOR.md").read_text(), end="")
-    return report

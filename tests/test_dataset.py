@@ -59,7 +59,7 @@ def test_split_by_subject_and_summary(dataset):
 
 def test_same_inputs_same_outputs(dataset, tmp_path):
     out, manifest = dataset
-    again = build_dataset(SAMPLE[:1], tmp_path, calibration=CALIBRATIONS["mo2cap2"], progress=lambda line: None)
+    build_dataset(SAMPLE[:1], tmp_path, calibration=CALIBRATIONS["mo2cap2"], progress=lambda line: None)
     first = np.load(out / "cmu_asfamc_02_01.npz")
     second = np.load(tmp_path / "cmu_asfamc_02_01.npz")
     for key in ("local", "global", "cam_to_world"):

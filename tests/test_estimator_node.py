@@ -16,7 +16,7 @@ from sensor_msgs.msg import CompressedImage, Image
 
 from ego_msgs_py import convert, topics
 from ego_msgs_py.fisheye import FisheyeCamera
-from ego_msgs_py.latest import LatestOnly
+from ego_msgs_py.latest import NewestQueue
 from ego_pose_estimator.estimator import load_estimator
 
 from shared_data import CALIBRATIONS
@@ -25,7 +25,7 @@ NODE = Path(sys.executable).parent / "ego-pose-estimator"
 
 
 def test_mailbox_keeps_the_newest_and_counts_what_it_skipped():
-    box = LatestOnly()
+    box = NewestQueue()
     for item in range(4):
         box.put(item)
     assert box.take(0.1) == 3 and box.skipped == 3
@@ -37,6 +37,15 @@ def test_mailbox_keeps_the_newest_and_counts_what_it_skipped():
     assert taker.got == "late" and box.skipped == 3
     box.close()
     assert box.take(5.0) is None
+
+
+def test_mailbox_with_room_for_a_backlog_gives_the_newest_in_order():
+    box = NewestQueue(capacity=3)
+    for item in range(5):
+        box.put(item)
+    assert [box.take(0.1) for _ in range(3)] == [2, 3, 4] and box.skipped == 2
+    with pytest.raises(ValueError, match="capacity must be at least 1"):
+        NewestQueue(0)
 
 
 @pytest.fixture(scope="module")

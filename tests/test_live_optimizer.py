@@ -180,3 +180,14 @@ def test_settings_are_checked():
         StreamSettings(pose_wait_s=0)
     with pytest.raises(ValueError, match="must not exceed pose_tolerance_s"):
         StreamSettings(pose_tolerance_s=1e-4)
+
+
+def test_warm_up_leaves_no_trace_in_the_stream(camera, priors, walk):
+    clock = Clock()
+    live = live_optimizer(camera, priors, clock)
+    live.warm_up(priors[0].mean.double().numpy().reshape(-1, 3))
+    results = feed(live, walk, range(20), clock) + drain(live, clock)
+    offline = optimize_sequence(camera, *priors, walk["heatmaps"][:20], walk["init"][:20], walk["slam"][:20],
+                                OptimizerConfig())
+    np.testing.assert_allclose(np.stack([r.world for r in results]), offline.world, atol=1e-6)
+    assert live.counts["frames_out"] == 20

@@ -129,8 +129,9 @@ def test_node_publishes_one_optimised_pose_per_frame_and_survives_bad_odometry(p
                 peer.odometry.publish(convert.matrix_to_odometry(
                     walk["cam_to_world"][i], convert.make_header(stamps[10], topics.WORLD_FRAME)))
             peer.send_frame(walk, i, stamps[i], odometry, nan_odometry=i == 23)
-        assert peer.spin_until(lambda: len(peer.received[topics.GLOBAL_POSE]) == FRAMES
-                               and len(peer.received[topics.LOCAL_POSE_OPTIMIZED]) == FRAMES, 20), processes.output(node)
+        everything = lambda: all(len(peer.received[t]) == FRAMES  # noqa: E731
+                                 for t in (topics.GLOBAL_POSE, topics.LOCAL_POSE_OPTIMIZED))
+        assert peer.spin_until(everything, 20), processes.output(node)
         assert peer.stamps(topics.GLOBAL_POSE) == pytest.approx(list(stamps), abs=1e-9)
         assert all(len(m.poses) == 15 for m in peer.received[topics.GLOBAL_POSE])
         wait_for_log(processes, node, "is not newer than the last sample")

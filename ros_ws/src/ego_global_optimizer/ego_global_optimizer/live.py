@@ -100,6 +100,14 @@ class LiveOptimizer:
         s = self.settings
         return OdometryBuffer(s.pose_tolerance_s, s.pose_match_s, self._odometry_keep_s)
 
+    def warm_up(self, local_pose):
+        """Optimise one throwaway segment of a still ``local_pose`` (15, 3): torch's first-call
+        set-up costs about a second, which would otherwise delay the first frames of a stream."""
+        heatmaps = np.zeros(HEATMAPS_SHAPE, np.float32)
+        for _ in range(self.optimizer.config.segment_length):
+            self.optimizer.push(heatmaps, local_pose, np.eye(4))
+        self.optimizer.flush()
+
     # ------------------------------------------------------------------ inputs (any thread)
 
     def add_heatmaps(self, stamp, heatmaps, source=None):
@@ -279,6 +287,6 @@ class LiveOptimizer:
             problems.append(f"{no_pose} frames without odometry at their stamp")
         if new["odometry_refused"]:
             problems.append(f"{new['odometry_refused']} odometry samples refused")
-        idle = "waiting for frames" if not new["frames_in"] and pending == 0 else f"{figures['frames_out_hz']:g} frames/s"
-        message = "; ".join(problems) or idle
+        flowing = new["frames_in"] or pending
+        message = "; ".join(problems) or (f"{figures['frames_out_hz']:g} frames/s" if flowing else "waiting for frames")
         return bool(problems), message, figures

@@ -123,6 +123,7 @@ class GlobalOptimizerNode(Node):
         except ValueError as err:
             raise ParameterError(str(err)) from None
         self.live = LiveOptimizer(SequenceOptimizer(camera, local_prior, global_prior, config), stream)
+        self.live.warm_up(local_prior.mean.double().numpy().reshape(-1, 3))  # the prior's mean pose
         self.world_frame = p["world_frame"]
         self.log = ThrottledLog(self.get_logger())
 
@@ -199,8 +200,13 @@ class GlobalOptimizerNode(Node):
             except Exception as err:  # an optimiser failure must not end the stream silently
                 self.log.error(f"segment optimisation failed: {err!r}")
                 continue
-            for result in results:
-                self._publish(result)
+            try:
+                for result in results:
+                    self._publish(result)
+            except Exception:
+                if not self.context.ok():
+                    return  # Ctrl-C shut rclpy down while these frames were optimised
+                raise
 
     def _publish(self, result):
         header = result.source

@@ -30,7 +30,6 @@ Representations (:func:`to_prior_frame`):
 import math
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch import nn
 

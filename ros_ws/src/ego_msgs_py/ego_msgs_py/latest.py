@@ -1,35 +1,42 @@
-"""A one-slot mailbox that keeps only the newest item (ROS-free): a subscription callback puts,
-a worker thread takes, and a backlog never builds up. What is overwritten before it was taken is
-counted as skipped."""
+"""A bounded mailbox that keeps only the newest items (ROS-free): a subscription callback puts,
+a worker thread takes them in order, and the backlog never exceeds ``capacity``. When a put
+finds it full, the oldest item is dropped and counted as skipped: a few slots absorb the jitter
+of a busy machine, one slot gives the newest frame only."""
 
 import threading
+from collections import deque
 
 
-class LatestOnly:
-    def __init__(self):
-        self._item, self._full, self._closed = None, False, False
+class NewestQueue:
+    def __init__(self, capacity=1):
+        if capacity < 1:
+            raise ValueError(f"capacity must be at least 1 (got {capacity})")
+        self._items = deque()
+        self.capacity = capacity
+        self._closed = False
         self._condition = threading.Condition()
         self.skipped = 0
 
     def put(self, item):
-        """Store ``item``, replacing (and counting) one not taken yet."""
+        """Store ``item``; when full, drop (and count) the oldest not taken yet."""
         with self._condition:
-            if self._full:
+            if len(self._items) == self.capacity:
+                self._items.popleft()
                 self.skipped += 1
-            self._item, self._full = item, True
+            self._items.append(item)
             self._condition.notify()
 
     def take(self, timeout=None):
-        """The newest item, waiting up to ``timeout`` s; None on timeout or once closed."""
+        """The oldest item kept, waiting up to ``timeout`` s; None on timeout or once closed."""
         with self._condition:
-            self._condition.wait_for(lambda: self._full or self._closed, timeout)
-            if not self._full:
+            self._condition.wait_for(lambda: self._items or self._closed, timeout)
+            if not self._items or self._closed:
                 return None
-            item, self._item, self._full = self._item, None, False
-            return item
+            return self._items.popleft()
 
     def close(self):
         """Wake and release every waiting :meth:`take` (it returns None from now on)."""
         with self._condition:
-            self._closed, self._item, self._full = True, None, False
+            self._closed = True
+            self._items.clear()
             self._condition.notify_all()

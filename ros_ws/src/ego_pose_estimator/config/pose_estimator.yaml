@@ -9,3 +9,4 @@ ego_pose_estimator:
     device: cpu
     threads: 2
     qos_depth: 5
+    backlog_frames: 4         # frames waiting for the estimator at most; beyond, the oldest are skipped

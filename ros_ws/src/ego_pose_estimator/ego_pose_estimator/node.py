@@ -4,8 +4,9 @@ Subscribes to ``input_topic`` (sensor_msgs/Image mono8, rgb8 or bgr8, or Compres
 png with ``input_type: compressed``), runs :mod:`ego_pose_estimator.estimator` on each frame and
 publishes ``/ego/heatmaps`` (15 stacked 32FC1 maps) and ``/ego/local_pose`` (PoseArray, camera
 frame) with the source image's header. The callback only hands the message to a worker thread
-through a one-slot mailbox: when frames come faster than the estimator runs, the newest is kept
-and the skipped ones are counted and logged. A frame that cannot be used (unknown encoding,
+through a mailbox of ``backlog_frames``: a short stall of a busy machine is absorbed, and when
+frames keep coming faster than the estimator runs, the newest are kept and the skipped ones are
+counted and logged. A frame that cannot be used (unknown encoding,
 wrong size for the calibration, undecodable data) is logged with the reason and the node goes on.
 """
 
@@ -18,7 +19,7 @@ from geometry_msgs.msg import PoseArray
 from sensor_msgs.msg import CompressedImage, Image
 
 from ego_msgs_py import convert, topics
-from ego_msgs_py.latest import LatestOnly
+from ego_msgs_py.latest import NewestQueue
 from ego_msgs_py.node_support import ParameterError, ThrottledLog, declare_parameters, log_parameters, run_node
 
 # Mirrored in config/pose_estimator.yaml (a test keeps the two equal).
@@ -31,6 +32,7 @@ DEFAULT_PARAMETERS = {
     "device": "cpu",
     "threads": 2,
     "qos_depth": topics.IMAGE_DEPTH,
+    "backlog_frames": 4,
 }
 SKIP_REPORT_S = 5.0
 
@@ -40,8 +42,9 @@ def check_parameters(values):
     if values["input_type"] not in ("raw", "compressed"):
         raise ParameterError(f"parameter 'input_type' must be raw or compressed, got {values['input_type']!r}")
     if values["device"] != "cpu":
-        raise ParameterError(f"parameter 'device' must be cpu (the estimator runs on the CPU), got {values['device']!r}")
-    for name in ("threads", "qos_depth"):
+        raise ParameterError(f"parameter 'device' must be cpu (the estimator runs on the CPU), "
+                             f"got {values['device']!r}")
+    for name in ("threads", "qos_depth", "backlog_frames"):
         if values[name] < 1:
             raise ParameterError(f"parameter '{name}' must be at least 1, got {values[name]}")
     if not values["calibration"]:
@@ -81,7 +84,7 @@ class PoseEstimatorNode(Node):
         self.pose_pub = self.create_publisher(PoseArray, topics.LOCAL_POSE, topics.qos(topics.POSE_DEPTH))
         kind = CompressedImage if p["input_type"] == "compressed" else Image
         self.topic = p["input_topic"]
-        self.mailbox = LatestOnly()
+        self.mailbox = NewestQueue(p["backlog_frames"])
         self.log = ThrottledLog(self.get_logger())
         self.create_subscription(kind, self.topic, self.mailbox.put, topics.qos(p["qos_depth"], p["reliable_input"]))
         self.processed, self.rejected, self._reported = 0, 0, (0, 0)
@@ -99,10 +102,16 @@ class PoseEstimatorNode(Node):
                 out = self.estimator.estimate(image_to_rgb(msg))
             except ValueError as err:  # MessageError and the estimator's image checks
                 self.rejected += 1
-                self.log.error(f"{self.topic}: frame at {convert.stamp_to_seconds(msg.header.stamp):.3f} s skipped: {err}")
+                stamp = convert.stamp_to_seconds(msg.header.stamp)
+                self.log.error(f"{self.topic}: frame at {stamp:.3f} s skipped: {err}")
                 continue
-            self.heatmaps_pub.publish(convert.heatmaps_to_image(out.heatmaps[0], msg.header))
-            self.pose_pub.publish(convert.joints_to_pose_array(out.local_pose[0], msg.header))
+            try:
+                self.heatmaps_pub.publish(convert.heatmaps_to_image(out.heatmaps[0], msg.header))
+                self.pose_pub.publish(convert.joints_to_pose_array(out.local_pose[0], msg.header))
+            except Exception:
+                if not self.context.ok():
+                    return  # Ctrl-C shut rclpy down while this frame was estimated
+                raise
             self.processed += 1
 
     def _report_skipped(self):

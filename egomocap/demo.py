@@ -1,0 +1,246 @@
+"""`egomocap demo`: the whole system on a held-out clip, as a user runs it.
+
+1. ``bag make``: the demo clip (CMU subject 02, the test split: never seen in training or
+   tuning) -> a rosbag2 of PNG fisheye frames, simulated SLAM odometry and ground truth;
+2. the node graph (:class:`~egomocap.graph.NodeGraph`: estimator and optimiser, separate
+   processes over DDS on loopback, a ROS domain of this run's own);
+3. ``bag record`` of every output topic (and of the images, whose receive times date the frames),
+   a separate process;
+4. ``bag play`` of the bag at its recorded timing, a separate process;
+5. the live /ego/global_pose against the ground truth with the benchmark's metrics, the
+   latency of each frame (image received -> its /ego/global_pose received, both at the
+   recorder) and a PNG of the trajectory.
+
+:func:`live_run` (steps 2-4) and :func:`live_results` (step 5) also serve ``egomocap bench``'s
+latency figures and the integration test.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ego_msgs_py import topics
+from egomocap.dataset import FPS
+
+DEMO_CLIP = Path("mocap") / "cmu_asfamc" / "subjects" / "02" / "02_10.amc"  # under the shared data
+DEMO_SECONDS = 20.0
+RECORDED_TOPICS = (topics.GLOBAL_POSE, topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_SKELETON, topics.HEATMAPS,
+                   topics.LOCAL_POSE, topics.DIAGNOSTICS, topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)
+PLAYED_TOPICS = (topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)
+METRIC_KEYS = ("global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm")
+
+
+def egomocap_command(*args):
+    return [sys.executable, "-m", "egomocap.cli", *map(str, args)]
+
+
+def wait_for_subscriptions(expected, timeout, env):
+    """Wait until each topic of ``expected`` ({topic: count}) has that many subscriptions, seen
+    from a probe node in this process on ``env``'s domain; False at the timeout."""
+    import rclpy
+
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                           "FASTRTPS_DEFAULT_PROFILES_FILE") if k in env})
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        probe = rclpy.create_node(f"egomocap_probe_{os.getpid()}", context=context, start_parameter_services=False)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(probe.count_subscribers(t) >= n for t, n in expected.items()):
+                return True
+            time.sleep(0.05)
+        return False
+    finally:
+        rclpy.shutdown(context=context)
+
+
+@dataclass
+class LiveRun:
+    recording: Path
+    plays: list           # (exit status, output) of each bag play
+    record_output: str
+    restarts: int = 0
+
+
+def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=None, during_play=None,
+             settle_s=4.0, progress=print):
+    """The node graph on ``bags`` (one bag or a list, played one after the other): nodes,
+    recorder and player as separate processes on ``env`` (which must keep DDS on loopback, see
+    :func:`egomocap.ros_env.localhost_environment`). ``during_play(graph, player, bag)`` may act
+    on the graph while a bag plays (the tests restart a node). Returns a :class:`LiveRun`; the
+    recording is ``out_dir/recording``."""
+    from egomocap.graph import NodeGraph, input_parameters
+
+    out_dir = Path(out_dir)
+    recording = out_dir / "recording"
+    parameters = {"ego_pose_estimator": input_parameters("compressed"),
+                  "ego_global_optimizer": dict(optimizer_parameters or {})}
+    with NodeGraph(calibration, out_dir / "logs", parameters=parameters, env=env) as graph:
+        began = time.monotonic()
+        graph.start()
+        progress(f"demo: node graph up in {time.monotonic() - began:.1f} s (logs in {out_dir / 'logs'})")
+        record_log = open(out_dir / "logs" / "record.log", "w+")
+        recorder = subprocess.Popen(egomocap_command("bag", "record", "--out", recording, "--storage", "mcap",
+                                                     *RECORDED_TOPICS),
+                                    stdout=record_log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        try:
+            # The recorder on every topic; the nodes too on the inputs and the estimator's outputs.
+            expected = {t: 1 for t in RECORDED_TOPICS} | {topics.IMAGE_COMPRESSED: 2, topics.HEATMAPS: 2,
+                                                          topics.LOCAL_POSE: 2, topics.CAMERA_ODOM: 2}
+            if not wait_for_subscriptions(expected, 30.0, env):
+                raise RuntimeError("the recorder did not subscribe within 30 s:\n" + _tail(record_log))
+            plays = []
+            for bag in [bags] if isinstance(bags, (str, Path)) else bags:
+                # Each played topic has two subscribers (a node and the recorder): wait until the
+                # player's publishers have matched both, or the first frames would be lost.
+                play = egomocap_command("bag", "play", bag, "--rate", rate, "--topics", *PLAYED_TOPICS,
+                                        "--wait-for-subscribers", 30, "--min-subscribers", 2)
+                player = subprocess.Popen(play,
+                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+                if during_play is not None:
+                    during_play(graph, player, bag)
+                output = player.communicate()[0]
+                plays.append((player.returncode, output))
+                if player.returncode != 0:
+                    progress(f"demo: bag play exited with status {player.returncode}:\n{plays[-1][1]}")
+                # The optimiser gives out a stream's last frames once it has been idle for a while.
+                time.sleep(settle_s)
+        finally:
+            recorder.send_signal(2)
+            try:
+                recorder.wait(60)
+            except subprocess.TimeoutExpired:
+                recorder.kill()
+                recorder.wait()
+        record_output = _tail(record_log, 10_000)
+        if recorder.returncode != 0:
+            raise RuntimeError(f"bag record exited with status {recorder.returncode}:\n{record_output}")
+        exited = graph.exited()
+        if exited:
+            raise RuntimeError(f"node exited during the run: {exited}; logs in {out_dir / 'logs'}")
+        restarts = sum(node.starts - 1 for node in graph.nodes.values())
+    return LiveRun(recording, plays, record_output, restarts)
+
+
+def _tail(log, size=3000):
+    log.flush()
+    log.seek(0)
+    return log.read()[-size:]
+
+
+@dataclass
+class LiveResults:
+    stamps_in: np.ndarray           # (N,) ns: the frames played
+    stamps_out: list                # ns of each /ego/global_pose, in arrival order
+    world: np.ndarray               # (N, 15, 3) live global pose per frame played; NaN where none came
+    gt: np.ndarray                  # (N, 15, 3)
+    latency_ms: np.ndarray          # per frame with both an image and a pose received
+    metrics: dict                   # REPORT keys over the frames with a pose
+
+
+def live_results(bag, recording):
+    """What the recording says about the run on ``bag``: per-frame poses, metrics, latency."""
+    from ego_msgs_py import convert
+    from egomocap.bags import read_messages, received_times
+    from egomocap.metrics import pose_metrics
+
+    def stamp_ns(msg):
+        return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+    gt = {stamp_ns(m): convert.pose_array_to_joints(m) for _, m in read_messages(bag, topics.GT_GLOBAL_POSE)}
+    stamps_in = np.array(sorted(stamp_ns(m) for _, m in read_messages(bag, topics.IMAGE_COMPRESSED)))
+    world = np.full((len(stamps_in), 15, 3), np.nan)
+    index = {int(s): i for i, s in enumerate(stamps_in)}
+    stamps_out = []
+    for _, msg in read_messages(recording, topics.GLOBAL_POSE):
+        stamp = stamp_ns(msg)
+        stamps_out.append(stamp)
+        if stamp in index and len(msg.poses):
+            world[index[stamp]] = convert.pose_array_to_joints(msg)
+    images = received_times(recording, topics.IMAGE_COMPRESSED)
+    poses = received_times(recording, topics.GLOBAL_POSE)
+    latency = np.array([(poses[s] - images[s]) / 1e6 for s in stamps_in if s in images and s in poses])
+    truth = np.stack([gt[int(s)] for s in stamps_in])
+    finite = np.isfinite(world).all(axis=(1, 2))
+    metrics = pose_metrics(world[finite], truth[finite], FPS) if finite.sum() >= 3 else {}
+    return LiveResults(stamps_in, stamps_out, world, truth, latency, metrics)
+
+
+def latency_figures(latency_ms):
+    if not len(latency_ms):
+        return {"latency_ms_p50": None, "latency_ms_p95": None, "latency_ms_max": None}
+    return {"latency_ms_p50": round(float(np.percentile(latency_ms, 50)), 1),
+            "latency_ms_p95": round(float(np.percentile(latency_ms, 95)), 1),
+            "latency_ms_max": round(float(np.max(latency_ms)), 1)}
+
+
+def summary_table(summary):
+    rows = [("frames in (images played)", summary["frames_in"]),
+            ("/ego/global_pose messages", summary["global_pose_msgs"]),
+            ("frames without a pose", summary["frames_without_pose"])]
+    rows += [(key, f"{summary[key]:.1f}") for key in METRIC_KEYS if summary.get(key) is not None]
+    rows += [(key.replace("_", " "), f"{summary[key]:.1f}" if summary[key] is not None else "n/a")
+             for key in ("latency_ms_p50", "latency_ms_p95", "latency_ms_max")]
+    width = max(len(name) for name, _ in rows)
+    lines = [f"| {'live run: ' + summary['clip']:<{width}} | value |", f"|{'-' * (width + 2)}|-------|"]
+    lines += [f"| {name:<{width}} | {value} |" for name, value in rows]
+    return "\n".join(lines)
+
+
+def run_demo(out, mocap=None, calibration=None, seconds=DEMO_SECONDS, progress=print):
+    from egomocap.bags import make_bag
+    from egomocap.paths import default_calibration, shared_data
+    from egomocap.plots import trajectory_with_skeletons
+    from egomocap.ros_env import claim_domain_id, localhost_environment
+
+    out = Path(out)
+    mocap = Path(mocap) if mocap else shared_data() / DEMO_CLIP
+    calibration = Path(calibration) if calibration else default_calibration()
+    if not mocap.is_file():
+        raise ValueError(f"--mocap {mocap}: no such file")
+    if not seconds > 0:
+        raise ValueError(f"--seconds must be positive (got {seconds})")
+    if out.exists() and any(out.iterdir()):
+        raise ValueError(f"--out {out}: exists and is not empty (the demo does not overwrite)")
+    out.mkdir(parents=True, exist_ok=True)
+    began = time.monotonic()
+    bag = out / "bag"
+    made = make_bag(mocap, bag, calibration, max_frames=int(round(seconds * FPS)), storage="mcap")
+    progress(made.line())
+    lease = claim_domain_id()
+    try:
+        env = localhost_environment(lease.domain_id)
+        run = live_run(bag, out, calibration, env, progress=progress)
+    finally:
+        lease.release()
+    results = live_results(bag, run.recording)
+    finite = np.isfinite(results.world).all(axis=(1, 2))
+    summary = {"clip": mocap.stem, "mocap": str(mocap), "calibration": str(calibration),
+               "frames_in": int(len(results.stamps_in)), "global_pose_msgs": len(results.stamps_out),
+               "frames_without_pose": int((~finite).sum()),
+               **{key: results.metrics.get(key) for key in METRIC_KEYS},
+               **latency_figures(results.latency_ms),
+               "seconds": round(time.monotonic() - began, 1)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    trajectory_with_skeletons(results.gt, {"live /ego/global_pose": results.world}, out / "trajectory.png", every=50,
+                              title=f"egomocap demo: {mocap.stem}, live output against ground truth")
+    progress(summary_table(summary))
+    progress(f"demo: {summary['seconds']:.0f} s in all; {out / 'summary.json'}, {out / 'trajectory.png'}, "
+             f"{run.recording}")
+    return summary
+
+
+def add_demo_command(commands):
+    parser = commands.add_parser("demo", help="bag make -> node graph -> play -> record -> metrics, on the demo clip")
+    parser.add_argument("--out", default="demo_out", help="output folder (default demo_out/; must be new or empty)")
+    parser.add_argument("--mocap", help=f"mocap clip (default: the shared data's {DEMO_CLIP}, a held-out test clip)")
+    parser.add_argument("--calibration", help="OCamCalib JSON (default: the Mo2Cap2 rig)")
+    parser.add_argument("--seconds", type=float, default=DEMO_SECONDS, help="how much of the clip (default 20)")
+    parser.set_defaults(run=lambda args: run_demo(args.out, args.mocap, args.calibration, args.seconds) and None)

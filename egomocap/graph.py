@@ -1,0 +1,245 @@
+"""The node graph from the pip install: both nodes as separate processes with the parameter files
+of their packages, the same files the launch file of a full ROS install passes.
+
+:class:`NodeGraph` starts, watches and stops the nodes; `egomocap launch` is it in the
+foreground (each node's output prefixed with its name, Ctrl-C stops both), and `egomocap demo`
+and `egomocap bench` run it around a bag. ROS has no ``ros2 launch`` on PyPI, hence this.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import ego_global_optimizer
+import ego_pose_estimator
+
+PACKAGES = ("ego_pose_estimator", "ego_global_optimizer")
+EXECUTABLES = {"ego_pose_estimator": "ego-pose-estimator", "ego_global_optimizer": "ego-global-optimizer"}
+PARAMS_FILES = {  # config/ of each package, beside its Python package (ros_ws/src/<package>/)
+    "ego_pose_estimator": Path(ego_pose_estimator.__file__).resolve().parents[1] / "config/pose_estimator.yaml",
+    "ego_global_optimizer": Path(ego_global_optimizer.__file__).resolve().parents[1] / "config/global_optimizer.yaml",
+}
+# What each node logs once it subscribes and publishes.
+READY_LOG = {"ego_pose_estimator": "estimating", "ego_global_optimizer": "optimising"}
+
+
+def executable(package):
+    path = Path(sys.executable).parent / EXECUTABLES[package]
+    if not path.exists():
+        raise OSError(f"{path}: the node executable is not installed (run `make install`)")
+    return path
+
+
+def node_command(package, calibration, params_files=(), parameters=None):
+    """The argv of one node: its package's parameter file, then ``params_files``, then
+    ``calibration`` and ``parameters`` (name -> value) as ``-p`` overrides."""
+    default = PARAMS_FILES[package]
+    if not default.is_file():
+        raise OSError(f"{default}: the parameter file of {package} is missing")
+    argv = [str(executable(package)), "--ros-args", "--params-file", str(default)]
+    for extra in params_files:
+        if not Path(extra).is_file():
+            raise OSError(f"{extra}: no such parameter file")
+        argv += ["--params-file", str(extra)]
+    argv += ["-p", f"calibration:={calibration}"]
+    for name, value in (parameters or {}).items():
+        argv += ["-p", f"{name}:={_ros_value(value)}"]
+    return argv
+
+
+def _ros_value(value):
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+class NodeProcess:
+    """One node process: its output goes to ``log_file`` (and to ``echo`` with a name prefix)."""
+
+    def __init__(self, package, argv, env, log_file, echo=None):
+        self.package, self.argv, self.env = package, argv, env
+        self.log_file, self.echo = Path(log_file), echo
+        self._lines = []
+        self._lock = threading.Lock()
+        self.proc = None
+        self.starts = 0
+
+    def start(self):
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=self.env,
+                                     start_new_session=True, text=True, bufsize=1)
+        self.starts += 1
+        threading.Thread(target=self._read, args=(self.proc,), daemon=True).start()
+
+    def _read(self, proc):
+        with open(self.log_file, "a") as log:
+            for line in proc.stdout:
+                log.write(line)
+                log.flush()
+                with self._lock:
+                    self._lines.append(line)
+                if self.echo is not None:
+                    self.echo(f"[{self.package}] {line}")
+
+    def output(self):
+        with self._lock:
+            return "".join(self._lines)
+
+    def running(self):
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout=10.0):
+        """SIGINT (a clean rclpy shutdown), then SIGKILL after ``timeout``; the exit status."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        return self.proc.returncode
+
+
+class NodeGraph:
+    """Both nodes, started with :func:`node_command`; a context manager that stops them on exit.
+
+    ``parameters`` maps a package name to its ``-p`` overrides; ``env`` is the processes'
+    environment (the caller's own by default); logs go to ``log_dir/<package>.log``.
+    """
+
+    def __init__(self, calibration, log_dir, parameters=None, params_files=None, env=None, echo=None):
+        if not Path(calibration).is_file():
+            raise OSError(f"calibration {calibration}: no such file")
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        parameters, params_files = parameters or {}, params_files or {}
+        env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
+        self.nodes = {package: NodeProcess(package, node_command(package, calibration, params_files.get(package, ()),
+                                                                 parameters.get(package)),
+                                           env, self.log_dir / f"{package}.log", echo)
+                      for package in PACKAGES}
+
+    def start(self, timeout=60.0):
+        """Start both nodes and wait until each is subscribed and publishing."""
+        for node in self.nodes.values():
+            node.start()
+        for package in PACKAGES:
+            self.wait_ready(package, timeout)
+        return self
+
+    def wait_ready(self, package, timeout=60.0):
+        node = self.nodes[package]
+        deadline = time.monotonic() + timeout
+        while READY_LOG[package] not in node.output():
+            if not node.running():
+                raise RuntimeError(f"{package} exited with status {node.proc.returncode} while starting:\n"
+                                   f"{node.output()[-2000:]}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{package} not ready after {timeout:.0f} s:\n{node.output()[-2000:]}")
+            time.sleep(0.05)
+
+    def restart(self, package, timeout=60.0):
+        """Stop one node and start it again (the other keeps running)."""
+        node = self.nodes[package]
+        node.stop()
+        ready_before = node.output().count(READY_LOG[package])
+        node.start()
+        deadline = time.monotonic() + timeout
+        while node.output().count(READY_LOG[package]) <= ready_before:
+            if not node.running() or time.monotonic() > deadline:
+                raise RuntimeError(f"{package} did not come back:\n{node.output()[-2000:]}")
+            time.sleep(0.05)
+
+    def exited(self):
+        """Packages whose node has exited: (package, status) pairs."""
+        return [(p, n.proc.returncode) for p, n in self.nodes.items() if n.proc is not None and not n.running()]
+
+    def stop(self):
+        """Stop both; their exit statuses by package."""
+        return {package: node.stop() for package, node in self.nodes.items()}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+# --------------------------------------------------------------------------------- egomocap launch
+
+def parse_overrides(items, option):
+    """``NAME:=VALUE`` strings -> {name: value} (values as ROS parses them, so left as text)."""
+    values = {}
+    for item in items or ():
+        name, sep, value = item.partition(":=")
+        if not sep or not name:
+            raise ValueError(f"{option} {item!r}: expected NAME:=VALUE")
+        values[name] = value
+    return values
+
+
+def add_launch_command(commands):
+    parser = commands.add_parser("launch", help="start the node graph (both nodes) from the pip install")
+    parser.add_argument("--calibration", required=True, help="OCamCalib JSON of the fisheye camera")
+    parser.add_argument("--input-type", choices=("raw", "compressed"), default="raw",
+                        help="sensor_msgs/Image on /ego/fisheye/image_raw (default) or CompressedImage on "
+                             "/ego/fisheye/image_raw/compressed")
+    parser.add_argument("--estimator-params-file", action="append", default=[],
+                        help="more parameters for the estimator node (after its packaged file)")
+    parser.add_argument("--optimizer-params-file", action="append", default=[],
+                        help="more parameters for the optimiser node (after its packaged file)")
+    parser.add_argument("--estimator-param", action="append", metavar="NAME:=VALUE", help="one estimator parameter")
+    parser.add_argument("--optimizer-param", action="append", metavar="NAME:=VALUE", help="one optimiser parameter")
+    parser.add_argument("--log-dir", default="launch_logs", help="where each node's log is written")
+    parser.set_defaults(run=_run_launch)
+
+
+def input_parameters(input_type):
+    from ego_msgs_py import topics
+
+    topic = topics.IMAGE_COMPRESSED if input_type == "compressed" else topics.IMAGE_RAW
+    return {"input_type": input_type, "input_topic": topic}
+
+
+def _run_launch(args):
+    from egomocap.ros_env import FASTDDS_PROFILE
+
+    env = dict(os.environ)
+    # Loopback discovery and the shared-memory profile unless the user chose otherwise.
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+    estimator = {**input_parameters(args.input_type), **parse_overrides(args.estimator_param, "--estimator-param")}
+    optimizer = parse_overrides(args.optimizer_param, "--optimizer-param")
+    graph = NodeGraph(args.calibration, args.log_dir,
+                      parameters={"ego_pose_estimator": estimator, "ego_global_optimizer": optimizer},
+                      params_files={"ego_pose_estimator": args.estimator_params_file,
+                                    "ego_global_optimizer": args.optimizer_params_file},
+                      env=env, echo=lambda line: print(line, end="", flush=True))
+    stopping = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stopping.set())
+    failure = None
+    try:
+        graph.start()
+        print(f"egomocap launch: both nodes running (domain {env.get('ROS_DOMAIN_ID', '0')}, discovery "
+              f"{env['ROS_AUTOMATIC_DISCOVERY_RANGE']}); Ctrl-C stops them", flush=True)
+        while not stopping.is_set() and not graph.exited():
+            stopping.wait(0.2)
+        died = graph.exited()
+        if died:
+            failure = f"{', '.join(f'{p} exited with status {s}' for p, s in died)}; logs in {args.log_dir}"
+    except KeyboardInterrupt:
+        pass
+    except RuntimeError as err:  # a node that would not start: its log says why
+        failure = str(err)
+    finally:
+        statuses = graph.stop()
+    if failure:
+        print(f"egomocap launch: error: {failure}", file=sys.stderr)
+        return 1
+    print(f"egomocap launch: stopped ({', '.join(f'{p} {s}' for p, s in statuses.items())})")
+    return 0

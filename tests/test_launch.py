@@ -1,0 +1,65 @@
+"""`egomocap launch`: both nodes from the pip install with their packaged parameter files, on the
+graph until Ctrl-C; the launch file of full ROS installs passes the same files."""
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from egomocap.graph import PARAMS_FILES, node_command, parse_overrides
+
+from shared_data import CALIBRATIONS, REPO
+from test_nodes import node_names_on_the_graph
+
+EGOMOCAP = Path(sys.executable).parent / "egomocap"
+
+
+def test_launch_starts_both_nodes_and_stops_them_on_ctrl_c(processes, tmp_path):
+    proc = processes.start([str(EGOMOCAP), "launch", "--calibration", str(CALIBRATIONS["mo2cap2"]),
+                            "--input-type", "compressed", "--optimizer-param", "threads:=2",
+                            "--log-dir", str(tmp_path)])
+    deadline = time.monotonic() + 60
+    while "both nodes running" not in processes.output(proc):
+        assert proc.poll() is None and time.monotonic() < deadline, processes.output(proc)
+        time.sleep(0.1)
+    names = node_names_on_the_graph(expected=["ego_pose_estimator", "ego_global_optimizer"])
+    assert {"ego_pose_estimator", "ego_global_optimizer"} <= set(names)
+    output = processes.output(proc)
+    assert "[ego_pose_estimator]" in output and "estimating compressed images" in output
+    assert "[ego_global_optimizer]" in output and "threads                    = 2" in output
+    assert processes.interrupt(proc) == 0, processes.output(proc)
+    assert "stopped (ego_pose_estimator 0, ego_global_optimizer 0)" in processes.output(proc)
+    assert (tmp_path / "ego_global_optimizer.log").read_text().count("parameters:") == 1
+
+
+def test_launch_reports_a_node_that_will_not_start_in_one_line(tmp_path):
+    result = subprocess.run([str(EGOMOCAP), "launch", "--calibration", str(CALIBRATIONS["mo2cap2"]),
+                             "--optimizer-param", "segment_overlap:=12", "--log-dir", str(tmp_path)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1
+    assert "egomocap launch: error: ego_global_optimizer exited with status 2 while starting" in result.stderr
+    assert "overlap must be in [0, 10)" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_launch_refuses_a_missing_calibration_or_params_file(tmp_path):
+    for args, message in ((["--calibration", "/no/such.json"], "calibration /no/such.json: no such file"),
+                          (["--calibration", str(CALIBRATIONS["mo2cap2"]), "--estimator-params-file", "/no/p.yaml"],
+                           "/no/p.yaml: no such parameter file")):
+        result = subprocess.run([str(EGOMOCAP), "launch", *args, "--log-dir", str(tmp_path)],
+                                capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+
+
+def test_node_commands_use_the_packaged_parameter_files_like_the_launch_file():
+    launch_file = (REPO / "ros_ws/src/ego_global_optimizer/launch/ego_mocap.launch.py").read_text()
+    for package, path in PARAMS_FILES.items():
+        assert path == REPO / "ros_ws" / "src" / package / "config" / path.name
+        assert f'"{path.name}"' in launch_file
+        argv = node_command(package, "/cal.json", parameters={"threads": 1, "reliable_input": False})
+        assert argv[1:4] == ["--ros-args", "--params-file", str(path)]
+        assert argv[-6:] == ["-p", "calibration:=/cal.json", "-p", "threads:=1", "-p", "reliable_input:=false"]
+    assert parse_overrides(["a:=1", "b:=x:=y"], "--p") == {"a": "1", "b": "x:=y"}
+    with pytest.raises(ValueError, match="expected NAME:=VALUE"):
+        parse_overrides(["a=1"], "--estimator-param")

@@ -1,0 +1,92 @@
+"""The whole graph live: a 20 s bag of a held-out clip played at its recorded timing into both
+nodes (separate processes, real DDS on loopback), the outputs recorded by `egomocap bag record`;
+one /ego/global_pose per frame with the frame's stamp, and the live output equal to the offline
+`egomocap eval` of the same clip. Then the estimator node is restarted mid-stream, and the
+graph survives a truncated bag."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from egomocap.bags import make_bag
+from egomocap.demo import METRIC_KEYS, latency_figures, live_results, live_run
+
+from shared_data import CALIBRATIONS, SHARED_DATA
+
+CLIP = SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_10.amc"  # test split: held out from training
+FRAMES = 500  # 20 s at 25 fps
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    path = tmp_path_factory.mktemp("live") / "bag"
+    make_bag(CLIP, path, CALIBRATIONS["mo2cap2"], max_frames=FRAMES, storage="mcap")
+    return path
+
+
+def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
+    run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), progress=lambda line: None)
+    live = live_results(bag, run.recording)
+    assert len(live.stamps_in) == FRAMES
+    assert sorted(live.stamps_out) == list(live.stamps_in), run.record_output  # each frame once, its own stamp
+    assert np.isfinite(live.world).all()
+
+    offline_dir = tmp_path / "offline"
+    subprocess.run([sys.executable, "-m", "egomocap.cli", "eval", "--mocap", str(CLIP), "--max-frames", str(FRAMES),
+                    "--methods", "ours", "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "1",
+                    "--out", str(offline_dir / "REPORT.json"), "--save-predictions", str(offline_dir)],
+                   check=True, capture_output=True, timeout=600)
+    offline = np.load(next(offline_dir.glob("*.npz")))
+    np.testing.assert_allclose(live.gt, offline["gt_global"], atol=1e-6)
+    difference_mm = 1000 * np.linalg.norm(live.world - offline["ours"], axis=-1)
+    assert difference_mm.max() < 1.0, f"live differs from offline by up to {difference_mm.max():.3f} mm"
+    report = json.loads((offline_dir / "REPORT.json").read_text())["methods"]["ours"]
+    for key in METRIC_KEYS[:3]:
+        assert live.metrics[key] == pytest.approx(report[key], abs=1.0), key
+    figures = latency_figures(live.latency_ms)
+    print(f"live graph latency: {figures}; max live - offline {difference_mm.max():.4f} mm")
+    assert len(live.latency_ms) == FRAMES
+
+
+def truncated_copy(bag, folder, fraction=0.6):
+    """A copy of ``bag`` whose storage file is cut short, as a recorder killed mid-write leaves it."""
+    copy = folder / "truncated"
+    shutil.copytree(bag, copy)
+    storage = next(copy.glob("*.mcap"))
+    with open(storage, "r+b") as f:
+        f.truncate(int(storage.stat().st_size * fraction))
+    return copy
+
+
+def test_a_truncated_bag_and_a_restarted_estimator_node_leave_the_graph_running(bag, tmp_path):
+    truncated = truncated_copy(bag, tmp_path, fraction=0.3)
+
+    def restart_estimator_mid_stream(graph, player, played):
+        if played == bag:
+            time.sleep(8.0)
+            graph.restart("ego_pose_estimator")
+
+    run = live_run([truncated, bag], tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), settle_s=2.5,
+                   progress=lambda line: None, during_play=restart_estimator_mid_stream)
+    (status, output), (good_status, _) = run.plays
+    assert status == 1 and "damaged" in output and "messages" in output, output
+    assert good_status == 0 and run.restarts == 1
+    live = live_results(bag, run.recording)
+    stamps = np.array(live.stamps_out)
+    first_play = int(np.argmax(np.diff(stamps) < 0)) + 1  # the second bag starts the stamps over
+    assert 0 < first_play < FRAMES * 0.4, "the truncated bag's prefix should have come through"
+    second = stamps[first_play:]
+    # Frames played while the estimator was down are gone; every frame the optimiser got came
+    # out once, in order, and the output resumed after the restart.
+    assert len(set(second.tolist())) == len(second) and (np.diff(second) > 0).all()
+    gap = np.diff(second) / 1e9
+    assert gap.max() > 0.5, "no gap: was the estimator restarted?"
+    assert len(second[np.argmax(gap) + 1:]) > 200, "too little output after the restart"
+    for log in ("ego_pose_estimator", "ego_global_optimizer"):
+        assert "Traceback" not in (tmp_path / "logs" / f"{log}.log").read_text()
