@@ -29,11 +29,11 @@ $(BUILT): $(INSTALLED) $(ROS_SOURCES)
 		|| { cat log/latest_build/*/stderr.log; exit 1; }
 	@touch $@
 
+# The demo's own output folder is replaced on each run (the demo never overwrites a folder itself).
+DEMO_OUT ?= demo_out
 demo: install
-	@echo "make demo: the end-to-end demo (bag -> node graph -> metrics) is not built yet; it lands with"
-	@echo "the node-graph issue. What runs today: 'make test' and '$(BIN)/egomocap --help' (calibration,"
-	@echo "dataset, render, train-prior, prior, bench; see the README)."
-	@exit 2
+	rm -rf $(DEMO_OUT)
+	$(BIN)/egomocap demo --out $(DEMO_OUT)
 
 test: install
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)

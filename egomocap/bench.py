@@ -5,8 +5,9 @@ Measured so far: ``estimator_fps`` (:func:`estimator_figures`), ``renderer_fps``
 stage, default configuration, shipped priors) and ``paper_config_ms_per_segment`` (the paper's
 configuration in the same process: conv priors of the paper's size, latent 2048, LBFGS with 25
 iterations; its weights are seeded random ones, as the 130 MB trained ones are not shipped, which
-changes nothing of the arithmetic), both on the oracle estimates of a real walk, and ``machine``.
-The latency figures of CONTRACT.md join with the node graph.
+changes nothing of the arithmetic), both on the oracle estimates of a real walk, the live
+latency ``latency_ms_p50`` / ``latency_ms_p95`` (:func:`live_latency`: image -> its
+/ego/global_pose through the node graph over real DDS, at 25 fps) and ``machine``.
 """
 
 import json
@@ -125,7 +126,48 @@ def estimator_figures(calibration, repeats=9, frames=40, threads=2):
                                          "torch_plain_eval": medians["plain_eval"]}}
 
 
-def run_bench(calibration, repeats=9):
+# 10 + 8k frames: every frame but the last two leaves in a full segment; those two wait for the
+# end-of-stream flush (idle_flush_s), which a live camera never reaches.
+LATENCY_FRAMES = 202
+
+
+def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
+    """Latency of the node graph: a bag of the demo clip played at its recorded 25 fps into both
+    nodes (separate processes, DDS on loopback, a domain of this run's own); per frame, the
+    recorder's receive time of its /ego/global_pose minus that of its image. Medians over
+    ``runs`` runs of each run's p50 and p95, and the frames that got no output in any run."""
+    import tempfile
+
+    from egomocap.bags import make_bag
+    from egomocap.demo import DEMO_CLIP, latency_figures, live_results, live_run
+    from egomocap.paths import shared_data
+    from egomocap.ros_env import claim_domain_id, localhost_environment
+
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        bag = folder / "bag"
+        make_bag(shared_data() / DEMO_CLIP, bag, calibration, max_frames=frames, storage="mcap")
+        lease = claim_domain_id()
+        try:
+            env = localhost_environment(lease.domain_id)
+            per_run, dropped = [], 0
+            for run in range(runs):
+                out = folder / f"run{run}"
+                out.mkdir()
+                result = live_run(bag, out, calibration, env, settle_s=2.5, progress=lambda line: None)
+                live = live_results(bag, result.recording)
+                per_run.append(latency_figures(live.latency_ms))
+                dropped += len(set(live.stamps_in.tolist()) - set(live.stamps_out))
+                progress(f"bench: live run {run + 1}/{runs}: {per_run[-1]}")
+        finally:
+            lease.release()
+    return {"latency_ms_p50": round(float(np.median([r["latency_ms_p50"] for r in per_run])), 1),
+            "latency_ms_p95": round(float(np.median([r["latency_ms_p95"] for r in per_run])), 1),
+            "latency": {"runs": runs, "frames_per_run": frames, "input_fps": 25.0, "frames_dropped": dropped,
+                        "per_run": per_run}}
+
+
+def run_bench(calibration, repeats=9, latency_runs=3):
     from egomocap.render import benchmark_renderer
 
     rendering = benchmark_renderer(calibration, sizes=(256,), repeats=repeats)
@@ -134,6 +176,7 @@ def run_bench(calibration, repeats=9):
         "renderer_fps": rendering["sizes"]["256"]["frames_per_second"],
         "prior_window_ms": round(prior_window_ms(), 3),
         **optimizer_segment_ms(calibration),
+        **live_latency(calibration, latency_runs),
         "machine": machine(),
     }
 
@@ -143,12 +186,15 @@ def add_bench_command(commands):
     parser.add_argument("--out", required=True, help="output JSON file")
     parser.add_argument("--calibration", help="fisheye calibration (default: the Mo2Cap2 rig's in the shared data)")
     parser.add_argument("--repeats", type=int, default=9)
+    parser.add_argument("--latency-runs", type=int, default=3, help="live runs of the node graph for the latency")
     parser.set_defaults(run=_run_bench)
 
 
 def _run_bench(args):
     from egomocap.paths import default_calibration
 
-    figures = run_bench(args.calibration or default_calibration(), args.repeats)
+    if args.latency_runs < 1:
+        raise ValueError(f"--latency-runs must be at least 1 (got {args.latency_runs})")
+    figures = run_bench(args.calibration or default_calibration(), args.repeats, args.latency_runs)
     Path(args.out).write_text(json.dumps(figures, indent=2))
     print(json.dumps(figures, indent=2))

@@ -8,8 +8,8 @@ from shared_data import CALIBRATIONS
 EGOMOCAP = str(Path(sys.executable).parent / "egomocap")
 
 
-def run(*args):
-    return subprocess.run([EGOMOCAP, *map(str, args)], capture_output=True, text=True, timeout=60)
+def run(*args, timeout=60):
+    return subprocess.run([EGOMOCAP, *map(str, args)], capture_output=True, text=True, timeout=timeout)
 
 
 def test_calibration_summary(calibration_path):
@@ -40,7 +40,8 @@ def test_missing_calibration_file():
 
 
 def test_bench_writes_its_figures(tmp_path):
-    result = run("bench", "--out", tmp_path / "bench.json", "--calibration", CALIBRATIONS["mo2cap2"], "--repeats", 2)
+    result = run("bench", "--out", tmp_path / "bench.json", "--calibration", CALIBRATIONS["mo2cap2"], "--repeats", 2,
+                 "--latency-runs", 1, timeout=300)
     assert result.returncode == 0, result.stderr
     figures = json.loads((tmp_path / "bench.json").read_text())
     assert figures["renderer_fps"] > 0 and figures["prior_window_ms"] > 0
@@ -51,3 +52,6 @@ def test_bench_writes_its_figures(tmp_path):
     assert 0 < figures["optimizer_ms_per_segment"] < figures["paper_config_ms_per_segment"]
     assert figures["paper_to_default_ratio"] > 1
     assert figures["machine"]["cores"] >= 1 and figures["machine"]["cpu"]
+    # Live through the node graph at 25 fps: a frame waits for the rest of its 10-frame segment.
+    assert 0 < figures["latency_ms_p50"] <= figures["latency_ms_p95"]
+    assert figures["latency"]["frames_per_run"] == 202 and figures["latency"]["frames_dropped"] == 0

@@ -161,3 +161,25 @@ def test_bad_parameters_are_one_clear_line(processes):
                                 capture_output=True, text=True, timeout=60)
         assert result.returncode == 2 and message in result.stderr, result.stderr
         assert "Traceback" not in result.stderr
+
+
+def test_a_foreign_bags_odometry_reaches_the_optimiser_with_a_remap(processes):
+    """nav2_turtlebot.mcap (recorded by others): its /odom played onto the optimiser's input."""
+    node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}"])
+    wait_for_log(processes, node, "optimising")
+    play = processes.start([sys.executable, "-m", "egomocap.cli", "bag", "play",
+                            str(SHARED_DATA / "bags" / "nav2_turtlebot.mcap"), "--topics", "/odom",
+                            "--remap", f"/odom:={topics.CAMERA_ODOM}", "--rate", "25", "--wait-for-subscribers", "20"])
+    peer = Peer()
+    try:
+        def samples():
+            values = [{kv.key: kv.value for kv in d.status[0].values} for d in peer.received[topics.DIAGNOSTICS]]
+            return int(float(values[-1]["odometry_samples"])) if values else 0
+
+        assert peer.spin_until(lambda: play.poll() is not None and samples() == 2639, 40), processes.output(play)
+        assert play.returncode == 0
+        figures = {kv.key: float(kv.value) for kv in peer.received[topics.DIAGNOSTICS][-1].status[0].values}
+        assert figures["odometry_refused"] == 0
+    finally:
+        peer.close()
+    assert processes.interrupt(node) == 0

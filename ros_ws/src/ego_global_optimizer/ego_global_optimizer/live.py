@@ -275,7 +275,7 @@ class LiveOptimizer:
             "frames_pending": pending, "frames_in": counts["frames_in"], "frames_out": counts["frames_out"],
             "unmatched_halves": counts["unmatched"], "out_of_order_frames": counts["out_of_order"],
             "refused_inputs": counts["heatmaps_refused"] + counts["local_pose_refused"],
-            "odometry_refused": counts["odometry_refused"],
+            "odometry_samples": counts["odometry"], "odometry_refused": counts["odometry_refused"],
             "frames_without_odometry": counts["odometry_missing"] + counts["odometry_pending"],
             "frames_pose_interpolated": counts["pose_interpolated"], "frames_pose_held": counts["pose_held"],
             "frames_without_world_pose": counts["pose_none"], "streams_flushed": counts["flushes"],
