@@ -42,13 +42,14 @@ def egomocap_command(*args):
 
 def wait_for_subscriptions(expected, timeout, env):
     """Wait until each topic of ``expected`` ({topic: count}) has that many subscriptions, seen
-    from a probe node in this process on ``env``'s domain; False at the timeout."""
+    from a probe node in this process on ``env``'s domain; False at the timeout. This process
+    takes ``env``'s discovery settings, which DDS reads from the environment only."""
     import rclpy
 
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                           "FASTRTPS_DEFAULT_PROFILES_FILE") if k in env})
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+                       if k in env})
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=int(env.get("ROS_DOMAIN_ID", 0)))
     try:
         probe = rclpy.create_node(f"egomocap_probe_{os.getpid()}", context=context, start_parameter_services=False)
         deadline = time.monotonic() + timeout
