@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -63,6 +64,15 @@ class ProcessGroup:
         proc.log.flush()
         proc.log.seek(0)
         return proc.log.read()
+
+    def wait_for_output(self, proc, text, timeout=30):
+        """Wait until ``text`` is in the process's output; fails with the output if the process
+        exits first or the time runs out."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and text not in self.output(proc):
+            assert proc.poll() is None, self.output(proc)
+            time.sleep(0.1)
+        assert text in self.output(proc), self.output(proc)
 
     def interrupt(self, proc, timeout=10):
         """SIGINT (what Ctrl-C sends), then the exit status; SIGKILL after ``timeout``."""

@@ -4,13 +4,11 @@ skipped while the node keeps running; compressed input; the newest-frame mailbox
 
 import sys
 import threading
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-import rclpy
 from geometry_msgs.msg import PoseArray
 from sensor_msgs.msg import CompressedImage, Image
 
@@ -19,6 +17,7 @@ from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.latest import NewestQueue
 from ego_pose_estimator.estimator import load_estimator
 
+from ros_peer import InTestNode
 from shared_data import CALIBRATIONS
 
 NODE = Path(sys.executable).parent / "ego-pose-estimator"
@@ -60,31 +59,22 @@ def frame():
                            standing_world_from_camera(MEAN_LOCAL_POSE), 0, "full").image
 
 
-class Peer:
+class Peer(InTestNode):
     """An in-test node: publishes camera frames, collects the estimator's outputs by stamp."""
 
     def __init__(self, message_type, topic):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("estimator_peer", context=self.context)
+        super().__init__("estimator_peer")
         self.publisher = self.node.create_publisher(message_type, topic, topics.qos(topics.IMAGE_DEPTH))
         self.heatmaps, self.poses = {}, {}
         self.node.create_subscription(Image, topics.HEATMAPS, lambda m: self.heatmaps.setdefault(self._key(m), m),
                                       topics.qos(topics.IMAGE_DEPTH))
         self.node.create_subscription(PoseArray, topics.LOCAL_POSE, lambda m: self.poses.setdefault(self._key(m), m),
                                       topics.qos(topics.POSE_DEPTH))
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
 
     @staticmethod
     def _key(msg):
         return round(convert.stamp_to_seconds(msg.header.stamp), 6)
 
-    def spin_until(self, condition, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not condition():
-            self.executor.spin_once(timeout_sec=0.05)
-        return condition()
 
     def connected(self, timeout=30):
         return self.spin_until(lambda: self.publisher.get_subscription_count() >= 1
@@ -98,23 +88,13 @@ class Peer:
         key = round(stamp, 6)
         return self.spin_until(lambda: key in self.heatmaps and key in self.poses, timeout)
 
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
 
 
-def wait_for_log(processes, proc, text, timeout=30):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and text not in processes.output(proc):
-        assert proc.poll() is None, processes.output(proc)
-        time.sleep(0.1)
-    assert text in processes.output(proc), processes.output(proc)
 
 
 def test_node_estimates_rendered_frames_and_survives_bad_ones(processes, frame):
     node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}"])
-    wait_for_log(processes, node, "estimating raw images")
+    processes.wait_for_output(node, "estimating raw images")
     peer = Peer(Image, topics.IMAGE_RAW)
     try:
         assert peer.connected(), processes.output(node)
@@ -128,13 +108,13 @@ def test_node_estimates_rendered_frames_and_survives_bad_ones(processes, frame):
 
         # Unusable frames: each logged with its reason; the node goes on.
         assert not peer.send(convert.numpy_to_image(np.zeros((1024, 1280), np.float32), "32FC1"), 2.0, timeout=3)
-        wait_for_log(processes, node, "image encoding '32FC1' is not a camera image")
+        processes.wait_for_output(node, "image encoding '32FC1' is not a camera image")
         assert not peer.send(convert.numpy_to_image(np.zeros((480, 640, 3), np.uint8), "rgb8"), 3.0, timeout=3)
-        wait_for_log(processes, node, "is 640x480 px, expected 1280x1024")
+        processes.wait_for_output(node, "is 640x480 px, expected 1280x1024")
         bgr = convert.numpy_to_image(np.ascontiguousarray(frame[..., ::-1]), "bgr8")
         assert peer.send(bgr, 4.0), processes.output(node)
         np.testing.assert_allclose(convert.pose_array_to_joints(peer.poses[4.0]), joints, atol=1e-6)
-        wait_for_log(processes, node, "0 and 2 in all", timeout=15)  # the periodic count, whichever 5 s window each fell in
+        processes.wait_for_output(node, "0 and 2 in all", timeout=15)  # the periodic count, whichever 5 s window each fell in
         assert node.poll() is None
     finally:
         peer.close()
@@ -145,7 +125,7 @@ def test_node_estimates_rendered_frames_and_survives_bad_ones(processes, frame):
 def test_node_takes_compressed_frames(processes, frame):
     node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}",
                             "-p", "input_type:=compressed", "-p", f"input_topic:={topics.IMAGE_COMPRESSED}"])
-    wait_for_log(processes, node, "estimating compressed images")
+    processes.wait_for_output(node, "estimating compressed images")
     peer = Peer(CompressedImage, topics.IMAGE_COMPRESSED)
     try:
         assert peer.connected(), processes.output(node)

@@ -3,7 +3,6 @@ graph until Ctrl-C; the launch file of full ROS installs passes the same files."
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -20,10 +19,7 @@ def test_launch_starts_both_nodes_and_stops_them_on_ctrl_c(processes, tmp_path):
     proc = processes.start([str(EGOMOCAP), "launch", "--calibration", str(CALIBRATIONS["mo2cap2"]),
                             "--input-type", "compressed", "--optimizer-param", "threads:=2",
                             "--log-dir", str(tmp_path)])
-    deadline = time.monotonic() + 60
-    while "both nodes running" not in processes.output(proc):
-        assert proc.poll() is None and time.monotonic() < deadline, processes.output(proc)
-        time.sleep(0.1)
+    processes.wait_for_output(proc, "both nodes running", timeout=60)
     names = node_names_on_the_graph(expected=["ego_pose_estimator", "ego_global_optimizer"])
     assert {"ego_pose_estimator", "ego_global_optimizer"} <= set(names)
     output = processes.output(proc)

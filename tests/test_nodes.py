@@ -34,15 +34,6 @@ def ros2_run(processes, package, *ros_args):
     return processes.start(["bash", "-c", command], name=package)
 
 
-def wait_for_output(processes, proc, text, timeout=20):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if text in processes.output(proc):
-            return
-        if proc.poll() is not None:
-            break
-        time.sleep(0.1)
-    pytest.fail(f"{text!r} not in the node's output:\n{processes.output(proc)}")
 
 
 def node_names_on_the_graph(timeout=10, expected=()):
@@ -70,8 +61,8 @@ def test_colcon_installed_node_starts_with_its_params_file_and_stops_on_ctrl_c(p
     assert params.exists(), f"colcon did not install {params}"
     proc = ros2_run(processes, package, "--params-file", str(params), "-p", "qos_depth:=7",
                     "-p", f"calibration:={CALIBRATIONS['mo2cap2']}")
-    wait_for_output(processes, proc, "parameters:")
-    wait_for_output(processes, proc, "qos_depth")
+    processes.wait_for_output(proc, "parameters:")
+    processes.wait_for_output(proc, "qos_depth")
     assert "= 7" in processes.output(proc)
     assert package in node_names_on_the_graph(expected=[package])
     assert processes.interrupt(proc) == 0, processes.output(proc)
@@ -83,7 +74,7 @@ def test_pip_installed_node_starts(processes, package):
     console_script, _, _ = NODES[package]
     calibration = str(CALIBRATIONS["egowholemocap"])
     proc = processes.start([str(VENV_BIN / console_script), "--ros-args", "-p", f"calibration:={calibration}"])
-    wait_for_output(processes, proc, repr(calibration))
+    processes.wait_for_output(proc, repr(calibration))
     assert processes.interrupt(proc) == 0
 
 

@@ -3,12 +3,10 @@ the estimator node and a SLAM system would: one /ego/global_pose per frame with 
 equal to the offline optimisation; bad and stopped odometry logged and survived; diagnostics."""
 
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
@@ -22,6 +20,7 @@ from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
 from egomocap.dataset import egocentric_clip
 
+from ros_peer import InTestNode
 from shared_data import CALIBRATIONS, SHARED_DATA
 
 NODE = Path(sys.executable).parent / "ego-global-optimizer"
@@ -42,13 +41,11 @@ def walk():
     return {"camera": camera, "heatmaps": heatmaps, "init": init, "cam_to_world": cam_to_world}
 
 
-class Peer:
+class Peer(InTestNode):
     """Publishes estimator outputs and odometry; collects the optimiser's outputs."""
 
     def __init__(self):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("optimizer_peer", context=self.context)
+        super().__init__("optimizer_peer")
         depth = topics.POSE_DEPTH
         self.heatmaps = self.node.create_publisher(Image, topics.HEATMAPS, topics.qos(depth))
         self.local = self.node.create_publisher(PoseArray, topics.LOCAL_POSE, topics.qos(depth))
@@ -58,14 +55,7 @@ class Peer:
         for topic, kind in ((topics.GLOBAL_POSE, PoseArray), (topics.LOCAL_POSE_OPTIMIZED, PoseArray),
                             (topics.GLOBAL_SKELETON, MarkerArray), (topics.DIAGNOSTICS, DiagnosticArray)):
             self.node.create_subscription(kind, topic, self.received[topic].append, topics.qos(200))
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
 
-    def spin_until(self, condition, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not condition():
-            self.executor.spin_once(timeout_sec=0.02)
-        return condition()
 
     def connected(self, timeout=30):
         return self.spin_until(lambda: self.heatmaps.get_subscription_count() >= 1
@@ -87,24 +77,14 @@ class Peer:
     def stamps(self, topic):
         return [convert.stamp_to_seconds(m.header.stamp) for m in self.received[topic]]
 
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
 
 
-def wait_for_log(processes, proc, text, timeout=30):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and text not in processes.output(proc):
-        assert proc.poll() is None, processes.output(proc)
-        time.sleep(0.1)
-    assert text in processes.output(proc), processes.output(proc)
 
 
 def test_node_publishes_one_optimised_pose_per_frame_and_survives_bad_odometry(processes, walk):
     node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}",
                             "-p", "idle_flush_s:=0.5"])
-    wait_for_log(processes, node, "optimising")
+    processes.wait_for_output(node, "optimising")
     peer = Peer()
     stamps = T0 + np.arange(FRAMES) / 25.0
     try:
@@ -134,8 +114,8 @@ def test_node_publishes_one_optimised_pose_per_frame_and_survives_bad_odometry(p
         assert peer.spin_until(everything, 20), processes.output(node)
         assert peer.stamps(topics.GLOBAL_POSE) == pytest.approx(list(stamps), abs=1e-9)
         assert all(len(m.poses) == 15 for m in peer.received[topics.GLOBAL_POSE])
-        wait_for_log(processes, node, "is not newer than the last sample")
-        wait_for_log(processes, node, "is not finite")
+        processes.wait_for_output(node, "is not newer than the last sample")
+        processes.wait_for_output(node, "is not finite")
 
         assert peer.spin_until(lambda: any(
             {kv.key: kv.value for kv in d.status[0].values}.get("frames_out") == str(FRAMES)
@@ -166,7 +146,7 @@ def test_bad_parameters_are_one_clear_line(processes):
 def test_a_foreign_bags_odometry_reaches_the_optimiser_with_a_remap(processes):
     """nav2_turtlebot.mcap (recorded by others): its /odom played onto the optimiser's input."""
     node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}"])
-    wait_for_log(processes, node, "optimising")
+    processes.wait_for_output(node, "optimising")
     play = processes.start([sys.executable, "-m", "egomocap.cli", "bag", "play",
                             str(SHARED_DATA / "bags" / "nav2_turtlebot.mcap"), "--topics", "/odom",
                             "--remap", f"/odom:={topics.CAMERA_ODOM}", "--rate", "25", "--wait-for-subscribers", "20"])
