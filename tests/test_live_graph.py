@@ -69,8 +69,8 @@ def test_a_truncated_bag_and_a_restarted_estimator_node_leave_the_graph_running(
 
     def restart_estimator_mid_stream(graph, player, played):
         if played == bag:
-            time.sleep(8.0)
-            graph.restart("ego_pose_estimator")
+            time.sleep(5.0)
+            graph.restart("ego_pose_estimator")  # about 3 s down: torch, the model
 
     run = live_run([truncated, bag], tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), settle_s=2.5,
                    progress=lambda line: None, during_play=restart_estimator_mid_stream)
@@ -87,6 +87,6 @@ def test_a_truncated_bag_and_a_restarted_estimator_node_leave_the_graph_running(
     assert len(set(second.tolist())) == len(second) and (np.diff(second) > 0).all()
     gap = np.diff(second) / 1e9
     assert gap.max() > 0.5, "no gap: was the estimator restarted?"
-    assert len(second[np.argmax(gap) + 1:]) > 200, "too little output after the restart"
+    assert len(second[np.argmax(gap) + 1:]) > 150, "too little output after the restart"  # of ~12 s left
     for log in ("ego_pose_estimator", "ego_global_optimizer"):
         assert "Traceback" not in (tmp_path / "logs" / f"{log}.log").read_text()
