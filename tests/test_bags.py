@@ -217,7 +217,8 @@ class OdometryListener:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("odometry_listener", context=self.context)
         self.received = []
-        self.node.create_subscription(Odometry, topic, self.received.append, topics.qos(topics.ODOMETRY_DEPTH))
+        # 97 s of odometry replayed at 10x is 270 messages a second: a queue that never fills.
+        self.node.create_subscription(Odometry, topic, self.received.append, topics.qos(5000))
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.done = threading.Event()
@@ -240,7 +241,7 @@ def test_foreign_mcap_odometry_plays_remapped_into_the_graph(processes):
     listener = OdometryListener(topics.CAMERA_ODOM)
     try:
         play = processes.start(egomocap("bag", "play", TURTLEBOT, "--topics", "/odom", "/tf", "--remap",
-                                        f"/odom:={topics.CAMERA_ODOM}", "--rate", 50, "--wait-for-subscribers", 30),
+                                        f"/odom:={topics.CAMERA_ODOM}", "--rate", 10, "--wait-for-subscribers", 30),
                                name="play")
         assert play.wait(90) == 0, processes.output(play)
         expected = [m for _, m in read_messages(TURTLEBOT, "/odom")]
