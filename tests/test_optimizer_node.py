@@ -149,7 +149,8 @@ def test_a_foreign_bags_odometry_reaches_the_optimiser_with_a_remap(processes):
     processes.wait_for_output(node, "optimising")
     play = processes.start([sys.executable, "-m", "egomocap.cli", "bag", "play",
                             str(SHARED_DATA / "bags" / "nav2_turtlebot.mcap"), "--topics", "/odom",
-                            "--remap", f"/odom:={topics.CAMERA_ODOM}", "--rate", "10", "--wait-for-subscribers", "20"])  # 270 Hz
+                            "--remap", f"/odom:={topics.CAMERA_ODOM}", "--rate", "10",  # 270 Hz
+                            "--wait-for-subscribers", "20"])
     peer = Peer()
     try:
         def samples():
