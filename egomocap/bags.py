@@ -400,10 +400,8 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
     from ego_msgs_py import convert, topics
     from ego_msgs_py.fisheye import FisheyeCamera
     from ego_pose_estimator.estimator import load_estimator
-    from egomocap.dataset import egocentric_clip, slam_seed
-    from egomocap.evaluate import rendered_crops
+    from egomocap.evaluate import egocentric_trajectory, rendered_crops
     from egomocap.paths import default_calibration
-    from egomocap.slam_sim import SlamNoise, simulate_slam
 
     began = time.perf_counter()
     out, mocap = Path(out), Path(mocap)
@@ -423,11 +421,8 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
     camera = FisheyeCamera.from_file(calibration)
     crop = load_estimator(model, camera).crop
 
-    # As `egomocap eval` (prepare_clip): truncate first, then simulate SLAM on what is left.
-    clip, local, cam_to_world = egocentric_clip(mocap)
-    frames = slice(0, max_frames)
-    local, cam_to_world, joints = local[frames], cam_to_world[frames], clip.joints[frames]
-    slam = simulate_slam(cam_to_world, FPS, SlamNoise(), seed=slam_seed(clip.name, seed))
+    clip = egocentric_trajectory(mocap, seed, max_frames=max_frames)  # what `egomocap eval` starts from
+    local, cam_to_world, joints, slam = clip.local, clip.cam_to_world, clip.gt_global, clip.slam
     image_topic, image_type = ((topics.IMAGE_COMPRESSED, "sensor_msgs/msg/CompressedImage") if images == "png"
                                else (topics.IMAGE_RAW, "sensor_msgs/msg/Image"))
 

@@ -110,6 +110,27 @@ def select_clips(mocap_paths, split="all"):
     return files
 
 
+@dataclass
+class EgocentricTrajectory:
+    name: str
+    subject: str               # the performer, which decides the split
+    local: np.ndarray          # (T, 15, 3) true local pose, camera frame
+    cam_to_world: np.ndarray   # (T, 4, 4) true camera poses
+    gt_global: np.ndarray      # (T, 15, 3) world
+    slam: object               # SlamTrajectory: the simulated odometry of these frames
+
+
+def egocentric_trajectory(path, seed=0, slam_noise=SlamNoise(), max_frames=None):
+    """One mocap file as the head-mounted camera and its SLAM see it: the first ``max_frames``
+    frames (default all), then the seeded SLAM simulation of just those. The offline benchmark
+    and `egomocap bag make` both start here, so a live run on a bag sees the eval's inputs."""
+    clip, local, cam_to_world = egocentric_clip(path)
+    frames = slice(0, max_frames)
+    local, cam_to_world = local[frames], cam_to_world[frames]
+    slam = simulate_slam(cam_to_world, FPS, slam_noise, seed=slam_seed(clip.name, seed))
+    return EgocentricTrajectory(clip.name, clip.subject, local, cam_to_world, clip.joints[frames], slam)
+
+
 def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, slam_noise=SlamNoise(),
                  max_frames=None):
     """The inputs every method shares for one mocap file, or None if its performer is not in ``split``."""
@@ -117,12 +138,11 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
     from egomocap.oracle import oracle_estimates, sequence_visibility
     from egomocap.render import FisheyeRenderer
 
-    clip, local, cam_to_world = egocentric_clip(path)
+    clip = egocentric_trajectory(path, seed, slam_noise, max_frames)
     clip_split = split_of(clip.subject)
     if split != "all" and clip_split != split:
         return None
-    frames = slice(0, max_frames)
-    local, cam_to_world, gt_global = local[frames], cam_to_world[frames], clip.joints[frames]
+    local, cam_to_world = clip.local, clip.cam_to_world
     camera = FisheyeCamera.from_file(calibration)
     if estimator == "oracle":
         start = time.perf_counter()
@@ -133,9 +153,8 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
     else:
         estimate, estimator_ms = rendered_estimates(cached_estimator(estimator, calibration), local, cam_to_world,
                                                     clip.name, seed)
-    slam = simulate_slam(cam_to_world, FPS, slam_noise, seed=slam_seed(clip.name, seed))
-    return ClipInputs(clip.name, clip_split, gt_global, local, estimate.heatmaps, estimate.local_pose,
-                      slam.cam_to_world, cam_to_world, estimator_ms)
+    return ClipInputs(clip.name, clip_split, clip.gt_global, local, estimate.heatmaps, estimate.local_pose,
+                      clip.slam.cam_to_world, cam_to_world, estimator_ms)
 
 
 _ESTIMATORS = {}

@@ -58,13 +58,12 @@ def _ros_value(value):
 
 
 class NodeProcess:
-    """One node process: its output goes to ``log_file`` (and to ``echo`` with a name prefix)."""
+    """One node process: its output goes to ``log_file`` (and to ``echo`` with a name prefix),
+    which is also where :meth:`output` reads it back, so a long run holds none of it in memory."""
 
     def __init__(self, package, argv, env, log_file, echo=None):
         self.package, self.argv, self.env = package, argv, env
         self.log_file, self.echo = Path(log_file), echo
-        self._lines = []
-        self._lock = threading.Lock()
         self.proc = None
         self.starts = 0
 
@@ -79,14 +78,12 @@ class NodeProcess:
             for line in proc.stdout:
                 log.write(line)
                 log.flush()
-                with self._lock:
-                    self._lines.append(line)
                 if self.echo is not None:
                     self.echo(f"[{self.package}] {line}")
 
     def output(self):
-        with self._lock:
-            return "".join(self._lines)
+        """Everything the node has written (all its starts)."""
+        return self.log_file.read_text() if self.log_file.exists() else ""
 
     def running(self):
         return self.proc is not None and self.proc.poll() is None

@@ -173,7 +173,10 @@ class LiveOptimizer:
     def pending(self):
         """Frames queued or inside the optimiser, not yet given out."""
         with self._lock:
-            return sum(isinstance(item, _Waiting) for item in self._queue) + self._pushed - self._given_out
+            return self._pending_locked()
+
+    def _pending_locked(self):
+        return sum(isinstance(item, _Waiting) for item in self._queue) + self._pushed - self._given_out
 
     def process(self):
         """Optimise what is ready; returns the frames given out (LiveResult, in order)."""
@@ -253,7 +256,7 @@ class LiveOptimizer:
         now = self.clock()
         with self._lock:
             counts = Counter(self.counts)
-            pending = sum(isinstance(item, _Waiting) for item in self._queue) + self._pushed - self._given_out
+            pending = self._pending_locked()
         last_time, last = self._last_report
         self._last_report = (now, counts)
         elapsed = now - last_time if last_time is not None else None
