@@ -18,16 +18,21 @@ export FASTRTPS_DEFAULT_PROFILES_FILE := $(CURDIR)/egomocap/config/fastdds_local
 
 install: $(INSTALLED) $(BUILT)
 
+# One line per step; each step's full output goes to a log that is printed only when the step fails.
+INSTALL_LOG := $(VENV)/install.log
 $(INSTALLED): constraints.txt pyproject.toml
-	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(PIP) install -q -c constraints.txt pip setuptools
-	$(PIP) install -q -c constraints.txt -e '.[dev]'
+	@test -x $(BIN)/python || { echo "install: venv $(VENV) ($$($(PYTHON) --version))"; $(PYTHON) -m venv $(VENV); }
+	@echo "install: Python packages (pip, pinned by constraints.txt; log: $(INSTALL_LOG))"
+	@{ $(PIP) install -c constraints.txt pip setuptools && $(PIP) install -c constraints.txt -e '.[dev]'; } \
+		>$(INSTALL_LOG) 2>&1 || { tail -n 30 $(INSTALL_LOG); echo "install: pip failed (whole log: $(INSTALL_LOG))"; exit 1; }
 	@touch $@
 
 $(BUILT): $(INSTALLED) $(ROS_SOURCES)
-	cd ros_ws && ../$(BIN)/colcon build --event-handlers console_cohesion- summary- status- >/dev/null 2>&1 \
-		|| { cat log/latest_build/*/stderr.log; exit 1; }
+	@echo "install: ROS workspace (colcon build of ros_ws)"
+	@cd ros_ws && ../$(BIN)/colcon build --event-handlers console_cohesion- summary- status- >/dev/null 2>&1 \
+		|| { cat log/latest_build/*/stderr.log; echo "install: colcon build failed (logs: ros_ws/log/latest_build)"; exit 1; }
 	@touch $@
+	@echo "install: done"
 
 # The demo's own output folder is replaced on each run (the demo never overwrites a folder itself).
 DEMO_OUT ?= demo_out

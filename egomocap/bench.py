@@ -59,7 +59,7 @@ def prior_window_ms(prior_path=SHIPPED_LOCAL_PRIOR, repeats=200, threads=2):
     return median_ms(encode_decode, repeats)
 
 
-BENCH_CLIP = "mocap/cmu_asfamc/subjects/02/02_01.amc"  # a walk of the test split (72 frames)
+BENCH_CLIP = Path("mocap/cmu_asfamc/subjects/02/02_01.amc")  # in the repository data: a test-split walk (72 frames)
 
 
 def optimizer_segment_ms(calibration, mocap=None, passes=3, threads=2):
@@ -70,13 +70,13 @@ def optimizer_segment_ms(calibration, mocap=None, passes=3, threads=2):
     from ego_global_optimizer.optimizer import OptimizerConfig, optimize_sequence
     from ego_global_optimizer.priors import PAPER_CONV, MotionPrior
     from egomocap.evaluate import Priors, prepare_clip
-    from egomocap.paths import shared_data
+    from egomocap.paths import REPOSITORY_DATA
 
     torch.set_num_threads(threads)
     from ego_msgs_py.fisheye import FisheyeCamera
 
     camera = FisheyeCamera.from_file(calibration)
-    inputs = prepare_clip(mocap or shared_data() / BENCH_CLIP, calibration)
+    inputs = prepare_clip(mocap or REPOSITORY_DATA / BENCH_CLIP, calibration)
     priors = Priors()
     torch.manual_seed(0)
     paper = {kind: MotionPrior(kind, PAPER_CONV).eval() for kind in ("local", "global_gravity")}
@@ -140,13 +140,13 @@ def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
 
     from egomocap.bags import make_bag
     from egomocap.demo import DEMO_CLIP, latency_figures, live_results, live_run
-    from egomocap.paths import shared_data
+    from egomocap.paths import REPOSITORY_DATA
     from egomocap.ros_env import claim_domain_id, localhost_environment
 
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
         bag = folder / "bag"
-        make_bag(shared_data() / DEMO_CLIP, bag, calibration, max_frames=frames, storage="mcap")
+        make_bag(REPOSITORY_DATA / DEMO_CLIP, bag, calibration, max_frames=frames, storage="mcap")
         lease = claim_domain_id()
         try:
             env = localhost_environment(lease.domain_id)

@@ -13,6 +13,7 @@ import numpy as np
 
 from egomocap.bags import add_bag_commands
 from egomocap.bench import add_bench_command
+from egomocap.data_fetch import add_data_commands
 from egomocap.dataset import add_dataset_command
 from egomocap.demo import add_demo_command
 from egomocap.estimator_report import add_estimator_report_command
@@ -81,6 +82,7 @@ def build_parser():
     export.add_argument("--out", required=True, help="output folder")
     export.set_defaults(run=_export_estimator)
 
+    add_data_commands(commands)
     add_dataset_command(commands)
     add_render_command(commands)
     add_train_prior_command(commands)

@@ -28,7 +28,7 @@ import numpy as np
 from ego_msgs_py import topics
 from egomocap.dataset import FPS
 
-DEMO_CLIP = Path("mocap") / "cmu_asfamc" / "subjects" / "02" / "02_10.amc"  # under the shared data
+DEMO_CLIP = Path("mocap") / "cmu_asfamc" / "subjects" / "02" / "02_10.amc"  # in the repository data
 DEMO_SECONDS = 20.0
 RECORDED_TOPICS = (topics.GLOBAL_POSE, topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_SKELETON, topics.HEATMAPS,
                    topics.LOCAL_POSE, topics.DIAGNOSTICS, topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)
@@ -197,12 +197,12 @@ def summary_table(summary):
 
 def run_demo(out, mocap=None, calibration=None, seconds=DEMO_SECONDS, progress=print):
     from egomocap.bags import make_bag
-    from egomocap.paths import default_calibration, shared_data
+    from egomocap.paths import REPOSITORY_DATA, default_calibration
     from egomocap.plots import trajectory_with_skeletons
     from egomocap.ros_env import claim_domain_id, localhost_environment
 
     out = Path(out)
-    mocap = Path(mocap) if mocap else shared_data() / DEMO_CLIP
+    mocap = Path(mocap) if mocap else REPOSITORY_DATA / DEMO_CLIP
     calibration = Path(calibration) if calibration else default_calibration()
     if not mocap.is_file():
         raise ValueError(f"--mocap {mocap}: no such file")
@@ -241,7 +241,7 @@ def run_demo(out, mocap=None, calibration=None, seconds=DEMO_SECONDS, progress=p
 def add_demo_command(commands):
     parser = commands.add_parser("demo", help="bag make -> node graph -> play -> record -> metrics, on the demo clip")
     parser.add_argument("--out", default="demo_out", help="output folder (default demo_out/; must be new or empty)")
-    parser.add_argument("--mocap", help=f"mocap clip (default: the shared data's {DEMO_CLIP}, a held-out test clip)")
+    parser.add_argument("--mocap", help=f"mocap clip (default: data/{DEMO_CLIP}, a held-out test clip)")
     parser.add_argument("--calibration", help="OCamCalib JSON (default: the Mo2Cap2 rig)")
     parser.add_argument("--seconds", type=float, default=DEMO_SECONDS, help="how much of the clip (default 20)")
     parser.set_defaults(run=lambda args: run_demo(args.out, args.mocap, args.calibration, args.seconds) and None)

@@ -99,7 +99,7 @@ def add_estimator_report_command(commands):
     parser.add_argument("--data", required=True, help="folder written by `egomocap dataset`")
     parser.add_argument("--model", default="shipped", help="shipped, a .pt of train-estimator or a model's YAML")
     parser.add_argument("--calibration", nargs="+", help="OCamCalib JSON files (default: the Mo2Cap2 rig's and "
-                                                         "the EgoWholeMocap rig's in the shared data)")
+                                                         "the EgoWholeMocap rig's in data/calibration)")
     parser.add_argument("--out", required=True, help="folder for ESTIMATOR.json, ESTIMATOR.md, ESTIMATOR_val.png")
     parser.add_argument("--cache", default="data/estimator_cache", help="folder for the cached renders")
     parser.add_argument("--jobs", type=int, default=2, help="render processes")
@@ -107,10 +107,9 @@ def add_estimator_report_command(commands):
 
 
 def _run_estimator_report(args):
-    from egomocap.paths import default_calibration, shared_data
+    from egomocap.paths import EGOWHOLEMOCAP_CALIBRATION, default_calibration
 
-    calibrations = args.calibration or [default_calibration(),
-                                        shared_data() / "calibration" / "egowholemocap_rig_01_12_fisheye.json"]
+    calibrations = args.calibration or [default_calibration(), EGOWHOLEMOCAP_CALIBRATION]
     for calibration in calibrations:
         if not Path(calibration).is_file():
             raise ValueError(f"calibration {calibration}: no such file")

@@ -15,20 +15,36 @@ from pathlib import Path
 import pytest
 
 from egomocap.ros_env import claim_domain_id, localhost_environment
-from shared_data import CALIBRATIONS, REPO, SHARED_DATA
+from data_files import CALIBRATIONS, FULL_DATA_FOUND, REPO
+from egomocap.paths import FULL_DATA_HINT, full_data_candidates
 
 DOMAIN = claim_domain_id()
 os.environ.update(localhost_environment(DOMAIN.domain_id))
 
 
+def _full_data_missing():
+    searched = ", ".join(map(str, full_data_candidates()))
+    return f"the full development data set is absent (searched {searched}): {FULL_DATA_HINT}"
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "full_data: needs the full development data set, not only data/")
+    if not FULL_DATA_FOUND and os.environ.get("EGOMOCAP_REQUIRE_FULL_DATA") == "1":
+        raise pytest.UsageError(f"EGOMOCAP_REQUIRE_FULL_DATA=1, but {_full_data_missing()}")
+
+
+def pytest_collection_modifyitems(config, items):
+    if FULL_DATA_FOUND:
+        return
+    skip = pytest.mark.skip(reason="needs the full data set (egomocap data fetch, or ../shared/data)")
+    for item in items:
+        if item.get_closest_marker("full_data"):
+            item.add_marker(skip, append=False)
+
+
 def pytest_report_header(config):
-    return f"ROS_DOMAIN_ID={DOMAIN.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST"
-
-
-def pytest_sessionstart(session):
-    if not SHARED_DATA.is_dir():
-        raise pytest.UsageError(
-            f"shared data not found at {SHARED_DATA}: clone beside ../shared or set EGOMOCAP_SHARED_DATA")
+    return [f"ROS_DOMAIN_ID={DOMAIN.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST",
+            f"full data set: {FULL_DATA_FOUND or 'absent, its tests are skipped: ' + _full_data_missing()}"]
 
 
 def pytest_unconfigure(config):

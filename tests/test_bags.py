@@ -23,13 +23,13 @@ from egomocap.dataset import FPS, egocentric_clip, slam_seed
 from egomocap.evaluate import cached_estimator, prepare_clip
 from egomocap.slam_sim import SlamNoise, simulate_slam
 
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, FULL_DATA, WALK, needs_full_data
 
-CLIP = SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc"
+CLIP = WALK
 CALIBRATION = CALIBRATIONS["mo2cap2"]
 FRAMES = 30
-TURTLEBOT = SHARED_DATA / "bags/nav2_turtlebot.mcap"
-TF_EXAMPLE = SHARED_DATA / "bags/tf_example_sqlite3"
+TURTLEBOT = FULL_DATA / "bags/nav2_turtlebot.mcap"
+TF_EXAMPLE = FULL_DATA / "bags/tf_example_sqlite3"
 
 
 def egomocap(*args):
@@ -237,6 +237,7 @@ class OdometryListener:
         rclpy.shutdown(context=self.context)
 
 
+@needs_full_data
 def test_foreign_mcap_odometry_plays_remapped_into_the_graph(processes):
     listener = OdometryListener(topics.CAMERA_ODOM)
     try:
@@ -259,6 +260,7 @@ def test_foreign_mcap_odometry_plays_remapped_into_the_graph(processes):
     assert f"/odom -> {topics.CAMERA_ODOM}: {len(expected)}" in output, output
 
 
+@needs_full_data
 def test_a_bag_of_types_not_installed_is_skipped_with_warnings():
     result = run("bag", "play", TF_EXAMPLE)
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr

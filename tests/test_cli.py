@@ -3,7 +3,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from shared_data import CALIBRATIONS
+from data_files import CALIBRATIONS
 
 EGOMOCAP = str(Path(sys.executable).parent / "egomocap")
 

@@ -9,9 +9,9 @@ import pytest
 from ego_msgs_py.transforms import apply_transform, invert_transform
 from egomocap.dataset import build_dataset, split_of, summary_table
 from egomocap.slam_sim import read_tum
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, REPO_MOCAP
 
-MOCAP = SHARED_DATA / "mocap"
+MOCAP = REPO_MOCAP
 SAMPLE = [MOCAP / "cmu_asfamc/subjects/02/02_01.amc", MOCAP / "cmu_bvh_iclone/subjects/007/007_01.bvh",
           MOCAP / "cmu_amp_npy/amp_humanoid_walk.npy"]
 EGOMOCAP = str(Path(sys.executable).parent / "egomocap")

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from shared_data import REPO
+from data_files import REPO
 
 DOCKER = REPO / "docker"
 sys.path.insert(0, str(DOCKER))

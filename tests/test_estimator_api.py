@@ -15,7 +15,7 @@ from ego_pose_estimator.estimator import (SHIPPED_MODEL, estimator_fps, export_m
                                           read_description)
 from ego_pose_estimator.network import EgoPoseNet, load_model, save_model
 
-from shared_data import CALIBRATIONS
+from data_files import CALIBRATIONS
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from ego_pose_estimator.network import (DEFAULT_CONFIG, EgoPoseNet, decode, fuse
                                         prepare_for_inference, state_dict_bytes)
 from ego_pose_estimator.output import EstimatorOutput
 from egomocap.dataset import egocentric_clip
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, WALK
 
 
 CAMERA = FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
@@ -26,7 +26,7 @@ def camera():
 @pytest.fixture(scope="module")
 def walk():
     """Camera-frame joints of CMU 02_01 (a walk, 72 frames at 25 fps)."""
-    return egocentric_clip(SHARED_DATA / "mocap" / "cmu_asfamc" / "subjects" / "02" / "02_01.amc")[1]
+    return egocentric_clip(WALK)[1]
 
 
 @pytest.fixture(scope="module")

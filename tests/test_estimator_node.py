@@ -18,7 +18,7 @@ from ego_msgs_py.latest import NewestQueue
 from ego_pose_estimator.estimator import load_estimator
 
 from ros_peer import InTestNode
-from shared_data import CALIBRATIONS
+from data_files import CALIBRATIONS
 
 NODE = Path(sys.executable).parent / "ego-pose-estimator"
 

@@ -12,9 +12,8 @@ from egomocap.evaluate import (METHODS, ClipEvaluator, Settings, default_setting
                                settings_from_dict, tune)
 from egomocap.metrics import pose_metrics
 
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, WALK
 
-WALK = SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc"
 REPORT_METRICS = {"global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm"}
 
 

@@ -8,7 +8,7 @@ import torch
 
 from ego_msgs_py.fisheye import CalibrationError, FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_NAMES
-from shared_data import CALIBRATIONS
+from data_files import CALIBRATIONS
 
 
 def circle_pixels(cam, step=2.0):

@@ -8,9 +8,9 @@ from ego_msgs_py.skeleton import JOINT_INDEX
 from ego_msgs_py.transforms import apply_transform, invert_transform, make_transform, quaternion_to_matrix
 from egomocap.headcam import HeadCamera, egocentric_views
 from egomocap.mocap.load import find_mocap_files, load_clip
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, FULL_MOCAP, needs_full_data
 
-MOCAP = SHARED_DATA / "mocap"
+MOCAP = FULL_MOCAP
 WALKS = ([MOCAP / "cmu_bvh_iclone/subjects/005/005_01.bvh", MOCAP / "cmu_bvh_iclone/subjects/006/006_01.bvh"]
          + [MOCAP / f"cmu_bvh_iclone/subjects/007/007_{i:02d}.bvh" for i in range(1, 13)]
          + [MOCAP / "cmu_amp_npy/amp_humanoid_walk.npy"])
@@ -50,6 +50,7 @@ def test_world_from_camera_follows_the_head():
                                apply_transform(camera.camera_from_head(), point_in_head), atol=1e-12)
 
 
+@needs_full_data
 def test_default_camera_sees_walks_like_the_real_rig():
     cam = FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
     mean_poses = np.array([local_poses(path).mean(axis=0) for path in WALKS])
@@ -65,6 +66,7 @@ def test_default_camera_sees_walks_like_the_real_rig():
     assert (uv[:, 1, 0] > uv[:, 4, 0]).all()                  # the wearer's right on the image's right
 
 
+@needs_full_data
 def test_joints_project_inside_the_image_circle():
     """Measured: 98.97 % of all joints of all shared clips are in view, and 49 of the 57 clips keep
     >= 99 % each. The 8 others raise their arms above the head (climbing, dance, cartwheel) past

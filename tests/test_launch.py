@@ -9,7 +9,7 @@ import pytest
 
 from egomocap.graph import PARAMS_FILES, node_command, parse_overrides
 
-from shared_data import CALIBRATIONS, REPO
+from data_files import CALIBRATIONS, REPO
 from test_nodes import node_names_on_the_graph
 
 EGOMOCAP = Path(sys.executable).parent / "egomocap"

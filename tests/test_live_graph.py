@@ -17,9 +17,9 @@ import pytest
 from egomocap.bags import make_bag
 from egomocap.demo import METRIC_KEYS, latency_figures, live_results, live_run
 
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, DEMO_CLIP
 
-CLIP = SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_10.amc"  # test split: held out from training
+CLIP = DEMO_CLIP  # test split: held out from training
 FRAMES = 500  # 20 s at 25 fps
 
 

@@ -12,9 +12,8 @@ from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
 from egomocap.dataset import egocentric_clip
 
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, WALK
 
-WALK = SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc"
 T0 = 1_700_000_000.0
 FPS = 25.0
 

@@ -7,7 +7,7 @@ from egomocap.dataset import normalise_world
 from egomocap.metrics import (acceleration_error, ba_mpjpe, foot_contacts, foot_skate, global_mpjpe, pa_mpjpe,
                               pose_metrics, with_standard_bones)
 from egomocap.mocap.load import load_clip
-from shared_data import SHARED_DATA
+from data_files import WALK
 
 FPS = 25.0
 
@@ -15,7 +15,7 @@ FPS = 25.0
 @pytest.fixture(scope="module")
 def walk():
     """Ground truth: a real walk (CMU 02_01), floor at z = 0."""
-    return normalise_world(load_clip(SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc")).joints
+    return normalise_world(load_clip(WALK)).joints
 
 
 def rotation(seed):

@@ -11,10 +11,10 @@ from egomocap.mocap.bvh import read_bvh
 from egomocap.mocap.clip import MocapError
 from ego_msgs_py.transforms import axis_rotation
 from egomocap.mocap.load import find_mocap_files, load_clip, read_motion
-from shared_data import SHARED_DATA
+from data_files import FULL_MOCAP, full_data_files, needs_full_data
 
-MOCAP = SHARED_DATA / "mocap"
-FILES = find_mocap_files([MOCAP])
+MOCAP = FULL_MOCAP
+FILES = full_data_files(lambda: find_mocap_files([MOCAP]))
 FILE_IDS = [str(path.relative_to(MOCAP)) for path in FILES]
 RIG_OF_SET = {"cmu_asfamc": "cmu_asf", "cmu_bvh_iclone": "character_creator",
               "cmu_bvh_acrnn": "daz_cgspeed", "cmu_amp_npy": "amp_humanoid"}
@@ -39,6 +39,7 @@ def lowest_foot(clip):
     return clip.joints[:, feet, 2].min(axis=1)
 
 
+@needs_full_data
 def test_finds_every_clip_of_every_set():
     sets = [path.relative_to(MOCAP).parts[0] for path in FILES]
     assert {name: sets.count(name) for name in RIG_OF_SET} == {
@@ -52,6 +53,7 @@ def test_finds_every_clip_of_every_set():
         + [MOCAP / "cmu_asfamc" / "subjects" / "02" / "02_01.amc"]
 
 
+@needs_full_data
 @pytest.mark.parametrize("path", FILES, ids=FILE_IDS)
 def test_every_clip_converts_with_detected_rig(path):
     clip = clip_of(path)
@@ -66,6 +68,7 @@ def test_every_clip_converts_with_detected_rig(path):
     assert np.allclose(np.linalg.det(rotation), 1.0)
 
 
+@needs_full_data
 def test_names_and_subjects():
     names = {clip_of(path).name: clip_of(path).subject
              for path in [MOCAP / "cmu_asfamc/subjects/02/02_01.amc", MOCAP / "cmu_bvh_iclone/subjects/005/005_01.bvh",
@@ -75,6 +78,7 @@ def test_names_and_subjects():
     assert len({clip_of(path).name for path in FILES}) == len(FILES)
 
 
+@needs_full_data
 @pytest.mark.parametrize("path", FILES, ids=FILE_IDS)
 def test_limb_lengths_constant_over_time(path):
     lengths = bone_lengths(clip_of(path).joints)
@@ -82,6 +86,7 @@ def test_limb_lengths_constant_over_time(path):
         assert lengths[:, child].std() < 1e-3, f"bone to {child} varies by {lengths[:, child].std() * 1000:.2f} mm"
 
 
+@needs_full_data
 @pytest.mark.parametrize("path", FILES, ids=FILE_IDS)
 def test_left_right_symmetric(path):
     lengths = bone_lengths(clip_of(path).joints).mean(axis=0)
@@ -96,6 +101,7 @@ def test_left_right_symmetric(path):
             assert abs(lengths[right] - lengths[left]) < relative * max(lengths[right], lengths[left])
 
 
+@needs_full_data
 @pytest.mark.parametrize("path", FILES, ids=FILE_IDS)
 def test_plausible_scale_up_axis_and_floor(path):
     clip = clip_of(path)
@@ -118,6 +124,7 @@ def test_plausible_scale_up_axis_and_floor(path):
     assert all(-0.12 < np.percentile(half, 5) < 0.15 for half in halves)
 
 
+@needs_full_data
 @pytest.mark.parametrize("path", FILES, ids=FILE_IDS)
 def test_resampled_to_25_fps_preserving_duration(path):
     motion = read_motion(path)
@@ -127,6 +134,7 @@ def test_resampled_to_25_fps_preserving_duration(path):
     assert clip.frames == int(np.floor(source_duration * 25 + 1e-9)) + 1
 
 
+@needs_full_data
 def test_frame_rates():
     assert clip_of(MOCAP / "cmu_asfamc/subjects/02/02_01.amc").source_fps == 120
     assert clip_of(MOCAP / "cmu_bvh_iclone/subjects/005/005_01.bvh").source_fps == 60
@@ -135,6 +143,7 @@ def test_frame_rates():
     assert clip_of(MOCAP / "cmu_amp_npy/amp_humanoid_backflip.npy").source_fps == 16
 
 
+@needs_full_data
 @pytest.mark.parametrize("walk", WALKS)
 def test_head_frame_upright_and_facing_the_walk(walk):
     clip = clip_of(MOCAP / walk)
@@ -147,6 +156,7 @@ def test_head_frame_upright_and_facing_the_walk(walk):
     assert cosine > np.cos(np.radians(30))
 
 
+@needs_full_data
 def test_head_frame_left_matches_the_shoulders():
     clip = clip_of(MOCAP / "cmu_bvh_acrnn/salsa/01.bvh")
     shoulders = clip.joints[:, JOINT_INDEX["L_shoulder"]] - clip.joints[:, JOINT_INDEX["R_shoulder"]]
@@ -402,6 +412,7 @@ def test_amc_bone_not_in_asf(tmp_path):
         load_clip(amc)
 
 
+@needs_full_data
 def test_unreadable_and_unsupported_files(tmp_path):
     with pytest.raises(MocapError, match=r"missing\.bvh: cannot read"):
         load_clip(tmp_path / "missing.bvh")

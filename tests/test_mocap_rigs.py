@@ -10,9 +10,9 @@ from ego_msgs_py.skeleton import JOINT_NAMES
 from egomocap.mocap.clip import MocapError
 from egomocap.mocap.load import load_clip, read_motion
 from egomocap.mocap.rigs import BUILTIN_RIGS, TARGETS, builtin_map, detect_rig, set_override
-from shared_data import SHARED_DATA
+from data_files import FULL_MOCAP, WALK, needs_full_data
 
-MOCAP = SHARED_DATA / "mocap"
+MOCAP = FULL_MOCAP
 
 # A small humanoid, Y up, facing +z, left along +x; offsets in metres (the file scales them).
 # (name, parent, offset)
@@ -111,6 +111,7 @@ def test_builtin_maps_map_every_target():
         assert joint_map.rig == rig and list(joint_map.joints) == list(TARGETS)
 
 
+@needs_full_data
 @pytest.mark.parametrize("sample, rig", [
     ("cmu_asfamc/subjects/01/01_01.amc", "cmu_asf"),
     ("cmu_bvh_iclone/subjects/006/006_01.bvh", "character_creator"),
@@ -180,7 +181,7 @@ def test_map_naming_a_joint_the_rig_lacks(tmp_path):
     with pytest.raises(MocapError, match=r"x\.bvh: joint map .*test_rig\.yaml " + lacks + r"rtoes \(for R_foot\)"):
         load_clip(humanoid_bvh(tmp_path / "x.bvh"), map_file=map_file(tmp_path, joints=joints))
     with pytest.raises(MocapError, match=r"02_01\.amc: joint map .*character_creator\.yaml " + lacks + ".*CC_Base_Head"):
-        load_clip(MOCAP / "cmu_asfamc/subjects/02/02_01.amc", rig="character_creator")
+        load_clip(WALK, rig="character_creator")
 
 
 BLEND_NECK = {"blend": {"lupper": 0.5, "rupper": 0.3}}
@@ -245,6 +246,7 @@ def test_mixamo_names_with_a_namespace(tmp_path):
     np.testing.assert_allclose(world(clip)["L_foot"], REST_WORLD["L_foot"], atol=1e-9)
 
 
+@needs_full_data
 def test_explicit_builtin_rig(tmp_path):
     clip = load_clip(MOCAP / "cmu_bvh_acrnn/indian/13.bvh", rig="daz_cgspeed")
     assert clip.rig == "daz_cgspeed"
@@ -252,6 +254,7 @@ def test_explicit_builtin_rig(tmp_path):
         load_clip(MOCAP / "cmu_bvh_acrnn/indian/13.bvh", rig="cgspeed")
 
 
+@needs_full_data
 def test_set_override_applies_to_salsa_only():
     assert set_override(MOCAP / "cmu_bvh_acrnn/salsa/01.bvh") == {"fps_override": 60}
     assert set_override(MOCAP / "cmu_bvh_acrnn/indian/13.bvh") == {}

@@ -11,7 +11,7 @@ import yaml
 
 from ego_global_optimizer.node import DEFAULT_PARAMETERS as OPTIMIZER_DEFAULTS
 from ego_pose_estimator.node import DEFAULT_PARAMETERS as ESTIMATOR_DEFAULTS
-from shared_data import CALIBRATIONS, REPO
+from data_files import CALIBRATIONS, REPO
 
 INSTALL = REPO / "ros_ws" / "install"
 VENV_BIN = Path(sys.executable).parent

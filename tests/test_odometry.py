@@ -7,13 +7,13 @@ import pytest
 from ego_global_optimizer.odometry import FramePairer, OdometryBuffer
 from egomocap.dataset import egocentric_clip
 
-from shared_data import SHARED_DATA
+from data_files import WALK
 
 
 @pytest.fixture(scope="module")
 def head_path():
     """Camera-to-world of a real walk (CMU 02_01) at 25 fps."""
-    return egocentric_clip(SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc")[2]
+    return egocentric_clip(WALK)[2]
 
 
 def test_poses_between_samples_are_interpolated_close_to_the_true_path(head_path):

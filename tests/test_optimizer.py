@@ -19,9 +19,8 @@ from egomocap.dataset import egocentric_clip
 from egomocap.evaluate import MODELS
 from egomocap.metrics import pa_mpjpe
 
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, WALK
 
-WALK = SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc"
 
 
 @pytest.fixture(scope="module")

@@ -21,10 +21,9 @@ from ego_msgs_py.fisheye import FisheyeCamera
 from egomocap.dataset import egocentric_clip
 
 from ros_peer import InTestNode
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, FULL_DATA, WALK, needs_full_data
 
 NODE = Path(sys.executable).parent / "ego-global-optimizer"
-WALK = SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc"
 T0 = 1_700_000_000.0
 FRAMES = 40
 
@@ -143,12 +142,13 @@ def test_bad_parameters_are_one_clear_line(processes):
         assert "Traceback" not in result.stderr
 
 
+@needs_full_data
 def test_a_foreign_bags_odometry_reaches_the_optimiser_with_a_remap(processes):
     """nav2_turtlebot.mcap (recorded by others): its /odom played onto the optimiser's input."""
     node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}"])
     processes.wait_for_output(node, "optimising")
     play = processes.start([sys.executable, "-m", "egomocap.cli", "bag", "play",
-                            str(SHARED_DATA / "bags" / "nav2_turtlebot.mcap"), "--topics", "/odom",
+                            str(FULL_DATA / "bags" / "nav2_turtlebot.mcap"), "--topics", "/odom",
                             "--remap", f"/odom:={topics.CAMERA_ODOM}", "--rate", "10",  # 270 Hz
                             "--wait-for-subscribers", "20"])
     peer = Peer()

@@ -13,9 +13,9 @@ from egomocap.metrics import pa_mpjpe
 from egomocap.oracle import OracleNoise, oracle_estimates, sequence_visibility
 from egomocap.render import FisheyeRenderer
 from egomocap.render.cli import frame_rng, sequence_look
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, FULL_MOCAP, WALK, needs_full_data
 
-SUBJECT_02 = SHARED_DATA / "mocap" / "cmu_asfamc" / "subjects" / "02"
+FULL_SUBJECT_02 = FULL_MOCAP / "cmu_asfamc" / "subjects" / "02"
 HEAD = HeadCamera().camera_from_head()
 NOISE = OracleNoise()
 
@@ -28,7 +28,7 @@ def camera():
 @pytest.fixture(scope="module")
 def walk(camera):
     """02_01 (a walk, 72 frames at 25 fps) with the renderer's visibility labels."""
-    _, local, cam_to_world = egocentric_clip(SUBJECT_02 / "02_01.amc")
+    _, local, cam_to_world = egocentric_clip(WALK)
     visible, in_circle = sequence_visibility(FisheyeRenderer(camera), local, HEAD, cam_to_world, "02_01")
     return local, cam_to_world, visible, in_circle
 
@@ -36,7 +36,7 @@ def walk(camera):
 @pytest.fixture(scope="module")
 def long_clip(camera):
     """All of subject 02 back to back (107 s): enough slowly varying bias samples for statistics."""
-    local = np.concatenate([egocentric_clip(path)[1] for path in sorted(SUBJECT_02.glob("*.amc"))])
+    local = np.concatenate([egocentric_clip(path)[1] for path in sorted(FULL_SUBJECT_02.glob("*.amc"))])
     uv, projects = camera.project(local, return_mask=True)
     return local, projects & camera.inside_circle(uv)
 
@@ -91,6 +91,7 @@ def test_hidden_joints_have_broader_weaker_heatmaps(walk, camera):
     np.testing.assert_allclose(np.median(sigma[hidden]), NOISE.hidden_sigma_cells, rtol=0.02)
 
 
+@needs_full_data
 def test_noise_statistics_match_oracle_noise(long_clip, camera):
     local, in_circle = long_clip
     # Every other joint seen, the others hidden: both groups from one long run.

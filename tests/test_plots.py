@@ -5,7 +5,7 @@ import pytest
 from egomocap.dataset import egocentric_clip
 from egomocap.plots import (ERROR_PLOT_SIZE, GROUND_TRUTH_COLOUR, METHOD_COLOURS, TRAJECTORY_PLOT_SIZE,
                             error_over_time, trajectory_with_skeletons)
-from shared_data import SHARED_DATA
+from data_files import WALK
 
 FPS = 25.0
 
@@ -13,7 +13,7 @@ FPS = 25.0
 @pytest.fixture(scope="module")
 def walk():
     """Ground truth of a real walk and two "methods": jittered, and drifting away from it."""
-    clip, _, _ = egocentric_clip(SHARED_DATA / "mocap/cmu_asfamc/subjects/02/02_01.amc")
+    clip, _, _ = egocentric_clip(WALK)
     gt = clip.joints
     jittered = gt + np.random.default_rng(0).normal(0.0, 0.02, gt.shape)
     drifting = gt + np.array([0.004, 0.002, 0.0]) * np.arange(len(gt))[:, None, None]

@@ -11,10 +11,10 @@ from ego_msgs_py.skeleton import JOINT_INDEX, PARENTS
 from egomocap.dataset import build_dataset
 from egomocap.prior_tools import interpolation_picture, latent_of, reconstruction_errors_mm
 from egomocap.train_prior import clip_windows, mirror_windows, train_prior
-from shared_data import SHARED_DATA
+from data_files import REPO_MOCAP
 
 MODELS = Path(ego_global_optimizer.__file__).parent / "models"
-MOCAP = SHARED_DATA / "mocap"
+MOCAP = REPO_MOCAP
 TINY_CONV = {"arch": "conv", "channels": [16, 16, 16, 16, 16], "latent": 8, "linear_path": True}
 
 

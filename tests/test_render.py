@@ -16,7 +16,7 @@ from egomocap.render import (FIRST_BODY_PART, MEAN_LOCAL_POSE, PART_ID, FisheyeR
 from egomocap.render.body import LEG_PARTS, Ellipsoid, RoundCone
 from egomocap.render.cli import add_render_command, frame_rng, sequence_look
 from egomocap.render.raycast import first_hits, intersect, ray_round_cone
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, SUBJECT_02
 
 HEAD = MEAN_POSE_CAMERA.camera_from_head()
 WORLD = standing_world_from_camera(MEAN_LOCAL_POSE)
@@ -124,7 +124,7 @@ def test_heatmaps_peak_at_the_projected_joints(mo2cap2):
 
 
 def test_joint_visibility_equals_the_rendered_labels(mo2cap2):
-    _, local, cam_to_world = egocentric_clip(SHARED_DATA / "mocap" / "cmu_asfamc" / "subjects" / "02" / "02_05.amc")
+    _, local, cam_to_world = egocentric_clip(SUBJECT_02 / "02_05.amc")
     head = HeadCamera().camera_from_head()
     shape, appearance = sequence_look(0, "02_05", cam_to_world)
     hidden_and_seen = np.zeros(2, int)

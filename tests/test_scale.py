@@ -8,9 +8,8 @@ import pytest
 from ego_global_optimizer.scale import BodyScaleEstimator, estimate_scale
 from egomocap.dataset import FPS, egocentric_clip
 from egomocap.slam_sim import SlamNoise, simulate_slam
-from shared_data import SHARED_DATA
+from data_files import SUBJECT_02
 
-SUBJECT_02 = SHARED_DATA / "mocap" / "cmu_asfamc" / "subjects" / "02"
 WALKS = ["02_01", "02_02"]  # test split: not among the clips stance_creep was fitted on
 LAG = BodyScaleEstimator().lag
 

@@ -17,10 +17,10 @@ from egomocap.dataset import build_dataset
 from egomocap.estimator_data import build_cache
 from egomocap.train_estimator import Augmenter, validation_figures
 
-from shared_data import CALIBRATIONS, SHARED_DATA
+from data_files import CALIBRATIONS, REPO_MOCAP
 
-TRAIN_CLIP = SHARED_DATA / "mocap/cmu_bvh_iclone/subjects/007/007_01.bvh"  # subject 007: train split
-VAL_CLIP = SHARED_DATA / "mocap/cmu_bvh_iclone/subjects/005/005_01.bvh"    # subject 005: val split
+TRAIN_CLIP = REPO_MOCAP / "cmu_bvh_iclone/subjects/007/007_01.bvh"  # subject 007: train split
+VAL_CLIP = REPO_MOCAP / "cmu_bvh_iclone/subjects/005/005_01.bvh"    # subject 005: val split
 
 
 @pytest.fixture(scope="module")
