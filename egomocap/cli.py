@@ -21,6 +21,7 @@ from egomocap.graph import add_launch_command
 from egomocap.evaluate import add_eval_commands
 from egomocap.prior_tools import add_prior_command
 from egomocap.render.cli import add_render_command
+from egomocap.soak import add_soak_command
 from egomocap.train_estimator import add_train_estimator_command
 from egomocap.train_prior import add_train_prior_command
 
@@ -94,10 +95,14 @@ def build_parser():
     add_bag_commands(commands)
     add_launch_command(commands)
     add_demo_command(commands)
+    add_soak_command(commands)
     return parser
 
 
 def main(argv=None):
+    from ego_msgs_py.lifetime import die_with_parent
+
+    die_with_parent()  # started by the demo, the bench or a test: end with it
     args = build_parser().parse_args(argv)
     try:
         return args.run(args) or 0

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ego_msgs_py import topics
+from ego_msgs_py.lifetime import child_environment
 from egomocap.dataset import FPS
 
 DEMO_CLIP = Path("mocap") / "cmu_asfamc" / "subjects" / "02" / "02_10.amc"  # in the repository data
@@ -90,7 +91,8 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
         record_log = open(out_dir / "logs" / "record.log", "w+")
         recorder = subprocess.Popen(egomocap_command("bag", "record", "--out", recording, "--storage", "mcap",
                                                      *RECORDED_TOPICS),
-                                    stdout=record_log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+                                    stdout=record_log, stderr=subprocess.STDOUT, env=child_environment(env),
+                                    process_group=0)  # out of Ctrl-C's reach: it stops after the play
         try:
             # The recorder on every topic; the nodes too on the inputs and the estimator's outputs.
             expected = {t: 1 for t in RECORDED_TOPICS} | {topics.IMAGE_COMPRESSED: 2, topics.HEATMAPS: 2,
@@ -103,8 +105,8 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
                 # player's publishers have matched both, or the first frames would be lost.
                 play = egomocap_command("bag", "play", bag, "--rate", rate, "--topics", *PLAYED_TOPICS,
                                         "--wait-for-subscribers", 30, "--min-subscribers", 2)
-                player = subprocess.Popen(play,
-                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+                player = subprocess.Popen(play, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                          env=child_environment(env), text=True)
                 if during_play is not None:
                     during_play(graph, player, bag)
                 output = player.communicate()[0]

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import ego_global_optimizer
 import ego_pose_estimator
+from ego_msgs_py.lifetime import child_environment
 
 PACKAGES = ("ego_pose_estimator", "ego_global_optimizer")
 EXECUTABLES = {"ego_pose_estimator": "ego-pose-estimator", "ego_global_optimizer": "ego-global-optimizer"}
@@ -25,6 +26,9 @@ PARAMS_FILES = {  # config/ of each package, beside its Python package (ros_ws/s
 }
 # What each node logs once it subscribes and publishes.
 READY_LOG = {"ego_pose_estimator": "estimating", "ego_global_optimizer": "optimising"}
+# Ctrl-C or SIGTERM to the launcher: how long the nodes get to stop cleanly, together, before
+# they are killed (the issue's bound is 5 s in all, on a loaded machine too).
+STOP_TIMEOUT_S = 4.0
 
 
 def executable(package):
@@ -68,8 +72,10 @@ class NodeProcess:
         self.starts = 0
 
     def start(self):
-        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=self.env,
-                                     start_new_session=True, text=True, bufsize=1)
+        # A process group of its own: the terminal's Ctrl-C reaches the launcher only, which stops
+        # the nodes in order; the parent-death signal stops them if the launcher dies otherwise.
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     env=child_environment(self.env), process_group=0, text=True, bufsize=1)
         self.starts += 1
         threading.Thread(target=self._read, args=(self.proc,), daemon=True).start()
 
@@ -79,7 +85,10 @@ class NodeProcess:
                 log.write(line)
                 log.flush()
                 if self.echo is not None:
-                    self.echo(f"[{self.package}] {line}")
+                    try:
+                        self.echo(f"[{self.package}] {line}")
+                    except OSError:  # the terminal went away (SIGHUP): keep logging to the file
+                        self.echo = None
 
     def output(self):
         """Everything the node has written (all its starts)."""
@@ -88,18 +97,26 @@ class NodeProcess:
     def running(self):
         return self.proc is not None and self.proc.poll() is None
 
-    def stop(self, timeout=10.0):
-        """SIGINT (a clean rclpy shutdown), then SIGKILL after ``timeout``; the exit status."""
+    def interrupt(self):
+        """SIGINT to the node's process group: a clean rclpy shutdown."""
+        if self.running():
+            os.killpg(self.proc.pid, signal.SIGINT)
+
+    def finish(self, deadline):
+        """Wait for the node until ``deadline`` (time.monotonic), then SIGKILL it; the exit status."""
         if self.proc is None:
             return None
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
+        try:
+            self.proc.wait(max(deadline - time.monotonic(), 0.0))
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
         return self.proc.returncode
+
+    def stop(self, timeout=STOP_TIMEOUT_S):
+        """SIGINT, then SIGKILL after ``timeout``; the exit status."""
+        self.interrupt()
+        return self.finish(time.monotonic() + timeout)
 
 
 class NodeGraph:
@@ -156,9 +173,12 @@ class NodeGraph:
         """Packages whose node has exited: (package, status) pairs."""
         return [(p, n.proc.returncode) for p, n in self.nodes.items() if n.proc is not None and not n.running()]
 
-    def stop(self):
-        """Stop both; their exit statuses by package."""
-        return {package: node.stop() for package, node in self.nodes.items()}
+    def stop(self, timeout=STOP_TIMEOUT_S):
+        """Stop both at once, killing what has not stopped after ``timeout``; exit statuses by package."""
+        for node in self.nodes.values():
+            node.interrupt()
+        deadline = time.monotonic() + timeout
+        return {package: node.finish(deadline) for package, node in self.nodes.items()}
 
     def __enter__(self):
         return self
@@ -218,7 +238,8 @@ def _run_launch(args):
                                     "ego_global_optimizer": args.optimizer_params_file},
                       env=env, echo=lambda line: print(line, end="", flush=True))
     stopping = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stopping.set())
+    for signum in (signal.SIGTERM, signal.SIGHUP):  # a kill, a closed terminal: as Ctrl-C
+        signal.signal(signum, lambda *_: stopping.set())
     failure = None
     try:
         graph.start()

@@ -56,6 +56,55 @@ def calibration_path(request):
     return CALIBRATIONS[request.param]
 
 
+TEST_MARK = "EGOMOCAP_TEST_PROCESS_OF"  # in every process a test starts, by whatever means
+
+
+def processes_marked(mark):
+    """Live processes (pid -> command line) whose environment carries ``TEST_MARK=mark``."""
+    found = {}
+    needle = f"{TEST_MARK}={mark}".encode()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if needle not in (entry / "environ").read_bytes().split(b"\0"):
+                continue
+            if (entry / "stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
+                continue  # exited, not yet reaped by its parent
+            found[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+    return found
+
+
+def clean_fastdds_shared_memory():
+    """SIGKILLed Fast DDS participants leave their shared-memory files behind."""
+    subprocess.run([str(Path(sys.executable).parent / "fastdds"), "shm", "clean"], capture_output=True, check=False)
+
+
+@pytest.fixture(autouse=True)
+def no_process_outlives_its_test(request):
+    """Every process a test starts (directly, through egomocap, or a node's launcher) must have
+    exited when the test ends. What is left is killed, so it cannot disturb the next test, and
+    the test fails naming it."""
+    mark = f"{os.getpid()}-{request.node.nodeid}"
+    os.environ[TEST_MARK] = mark
+    yield
+    del os.environ[TEST_MARK]
+    deadline = time.monotonic() + 10.0  # for processes that are stopping on their own
+    while (left := processes_marked(mark)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    if left:
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        clean_fastdds_shared_memory()
+        pytest.fail("processes left running after the test (killed): "
+                    + "; ".join(f"{pid} {command}" for pid, command in sorted(left.items())), pytrace=False)
+
+
 class ProcessGroup:
     """Child processes of one test, each in its own session; all stopped at teardown."""
 
@@ -81,7 +130,7 @@ class ProcessGroup:
         proc.log.seek(0)
         return proc.log.read()
 
-    def wait_for_output(self, proc, text, timeout=30):
+    def wait_for_output(self, proc, text, timeout=60):
         """Wait until ``text`` is in the process's output; fails with the output if the process
         exits first or the time runs out."""
         deadline = time.monotonic() + timeout
@@ -90,29 +139,52 @@ class ProcessGroup:
             time.sleep(0.1)
         assert text in self.output(proc), self.output(proc)
 
-    def interrupt(self, proc, timeout=10):
-        """SIGINT (what Ctrl-C sends), then the exit status; SIGKILL after ``timeout``."""
+    def interrupt(self, proc, timeout=30):
+        """SIGINT (what Ctrl-C sends) to the process's session, then the exit status; the whole
+        tree is SIGKILLed after ``timeout``."""
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGINT)
         try:
             return proc.wait(timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+            self.kill_tree(proc)
             raise
 
+    @staticmethod
+    def descendants(pid):
+        """The pids below ``pid`` in the process tree."""
+        children = {}
+        for entry in Path("/proc").iterdir():
+            try:
+                if entry.name.isdigit():
+                    ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                    children.setdefault(ppid, []).append(int(entry.name))
+            except OSError:
+                continue
+        found, todo = [], [pid]
+        while todo:
+            for child in children.get(todo.pop(), ()):
+                found.append(child)
+                todo.append(child)
+        return found
+
+    def kill_tree(self, proc):
+        for pid in [proc.pid, *self.descendants(proc.pid)]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        proc.wait()
+        clean_fastdds_shared_memory()
+
     def stop_all(self):
-        killed = False
         for proc in self._procs:
             if proc.poll() is None:
                 try:
-                    self.interrupt(proc, timeout=5)
-                except (subprocess.TimeoutExpired, ProcessLookupError):
-                    killed = True
+                    self.interrupt(proc, timeout=15)
+                except subprocess.TimeoutExpired:
+                    pass
             proc.log.close()
-        if killed:  # SIGKILLed Fast DDS participants leave their shared-memory files behind
-            subprocess.run([str(Path(sys.executable).parent / "fastdds"), "shm", "clean"],
-                           capture_output=True, check=False)
 
 
 @pytest.fixture

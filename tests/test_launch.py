@@ -1,8 +1,11 @@
 """`egomocap launch`: both nodes from the pip install with their packaged parameter files, on the
 graph until Ctrl-C; the launch file of full ROS installs passes the same files."""
 
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -28,6 +31,43 @@ def test_launch_starts_both_nodes_and_stops_them_on_ctrl_c(processes, tmp_path):
     assert processes.interrupt(proc) == 0, processes.output(proc)
     assert "stopped (ego_pose_estimator 0, ego_global_optimizer 0)" in processes.output(proc)
     assert (tmp_path / "ego_global_optimizer.log").read_text().count("parameters:") == 1
+
+
+def alive(pids):
+    """Those of ``pids`` still running (zombies count as gone)."""
+    running = []
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            running.append(pid)
+    return running
+
+
+@pytest.mark.parametrize("signum", [signal.SIGHUP, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
+def test_no_node_outlives_the_launcher_whatever_signal_ends_it(processes, tmp_path, signum):
+    """A closed terminal (SIGHUP), a kill (SIGTERM) or a hard kill (SIGKILL, which the launcher
+    cannot handle: the nodes' parent-death signal stops them) ends the nodes too."""
+    proc = processes.start([str(EGOMOCAP), "launch", "--calibration", str(CALIBRATIONS["mo2cap2"]),
+                            "--log-dir", str(tmp_path)])
+    processes.wait_for_output(proc, "both nodes running", timeout=60)
+    nodes = processes.descendants(proc.pid)
+    assert len(nodes) == 2
+    os.kill(proc.pid, signum)  # the launcher alone, as a terminal or `kill` would
+    status = proc.wait(30)
+    deadline = time.monotonic() + 30
+    while alive(nodes) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert alive(nodes) == [], processes.output(proc)
+    if signum == signal.SIGKILL:
+        assert status == -signal.SIGKILL
+    else:
+        assert status == 0, processes.output(proc)
+        assert "stopped (ego_pose_estimator 0, ego_global_optimizer 0)" in processes.output(proc)
+    for package in ("ego_pose_estimator", "ego_global_optimizer"):  # a clean rclpy shutdown each time
+        assert "Traceback" not in (tmp_path / f"{package}.log").read_text()
 
 
 def test_launch_reports_a_node_that_will_not_start_in_one_line(tmp_path):

@@ -77,6 +77,9 @@ def run_node(node_class, args=None):
     """
     import rclpy
 
+    from ego_msgs_py.lifetime import die_with_parent
+
+    die_with_parent()  # a launcher that dies, however, takes its nodes with it
     rclpy.init(args=args)
     try:
         node = node_class()

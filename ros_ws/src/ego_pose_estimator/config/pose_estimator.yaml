@@ -7,6 +7,6 @@ ego_pose_estimator:
     input_type: raw           # raw (sensor_msgs/Image) or compressed (sensor_msgs/CompressedImage)
     reliable_input: true      # false to match a best-effort camera driver
     device: cpu
-    threads: 2
+    threads: 1                # torch threads; 1 because 2 spin on a busy machine (docs/usage.md)
     qos_depth: 5
-    backlog_frames: 4         # frames waiting for the estimator at most; beyond, the oldest are skipped
+    backlog_frames: 8         # frames waiting for the estimator at most (0.32 s at 25 fps); beyond, the oldest are skipped

@@ -30,9 +30,9 @@ DEFAULT_PARAMETERS = {
     "input_type": "raw",
     "reliable_input": True,
     "device": "cpu",
-    "threads": 2,
+    "threads": 1,
     "qos_depth": topics.IMAGE_DEPTH,
-    "backlog_frames": 4,
+    "backlog_frames": 8,
 }
 SKIP_REPORT_S = 5.0
 

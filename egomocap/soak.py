@@ -1,0 +1,267 @@
+"""`egomocap soak --minutes N`: the demo bag replayed back to back through launched nodes.
+
+The node graph (:class:`~egomocap.graph.NodeGraph`) runs for the whole soak; the bag of the demo
+clip is played into it again and again (``bag play``, a separate process each time) until N
+minutes have passed. A listener in this process takes the stamps of every image played and of
+every /ego/global_pose, with their receive times (raw CDR, nothing deserialised), so nothing is
+recorded and a long soak needs no disk. It reports, per replay, frames in and out, the frames the
+estimator counted as skipped, the latency (image received -> its /ego/global_pose received) and
+each node's resident memory; and, over the soak, the memory growth after warm-up (the first
+replay) and the frames lost without being counted.
+"""
+
+import json
+import os
+import re
+import struct
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ego_msgs_py import topics
+from ego_msgs_py.lifetime import child_environment
+from ego_pose_estimator.node import SKIP_REPORT_S
+from egomocap.dataset import FPS
+from egomocap.demo import DEMO_CLIP, DEMO_SECONDS, egomocap_command, wait_for_subscriptions
+
+RSS_PERIOD_S = 5.0
+DRAIN_S = 10.0   # after a play, how long the last frames may take (the optimiser flushes an idle stream after 1 s)
+SKIPPED = re.compile(r"(\d+) and (\d+) in all")
+
+
+def rss_mb(pid):
+    """Resident memory of ``pid`` in MB (VmRSS), None once it has gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def header_stamp_ns(cdr):
+    """The header stamp of a serialised stamped message (CDR: 4 bytes of encapsulation, then
+    std_msgs/Header's int32 sec and uint32 nanosec)."""
+    sec, nanosec = struct.unpack_from("<iI", cdr, 4)
+    return sec * 10**9 + nanosec
+
+
+class StampListener:
+    """Receive times of images and global poses by stamp, per replay, in a thread of its own."""
+
+    def __init__(self, env):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from geometry_msgs.msg import PoseArray
+        from sensor_msgs.msg import CompressedImage
+
+        os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+                           if k in env})
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=int(env.get("ROS_DOMAIN_ID", 0)))
+        self.node = rclpy.create_node(f"egomocap_soak_{os.getpid()}", context=self.context,
+                                      start_parameter_services=False)
+        self._lock = threading.Lock()
+        self.images, self.poses = {}, {}
+        self.node.create_subscription(CompressedImage, topics.IMAGE_COMPRESSED, self._on(self.images),
+                                      topics.qos(topics.IMAGE_DEPTH * 20), raw=True)
+        self.node.create_subscription(PoseArray, topics.GLOBAL_POSE, self._on(self.poses),
+                                      topics.qos(topics.POSE_DEPTH * 4), raw=True)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self.executor.spin, name="soak-listener", daemon=True)
+        self._thread.start()
+
+    def _on(self, table):
+        def receive(cdr):
+            now = time.monotonic_ns()
+            with self._lock:
+                table.setdefault(header_stamp_ns(cdr), now)
+        return receive
+
+    def take(self):
+        """What arrived since the last call: ({stamp: image receive ns}, {stamp: pose receive ns})."""
+        with self._lock:
+            images, poses = self.images, self.poses
+            self.images, self.poses = {}, {}
+        return images, poses
+
+    def image_stamps(self):
+        with self._lock:
+            return list(self.images)
+
+    def poses_for(self, stamps):
+        with self._lock:
+            return sum(1 for s in stamps if s in self.poses)
+
+    def close(self):
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+        self._thread.join(5)
+
+
+class MemorySampler:
+    """Every RSS_PERIOD_S, the resident memory of each node: [(seconds, {package: MB})]."""
+
+    def __init__(self, pids):
+        self.pids = pids
+        self.samples = []
+        self._began = time.monotonic()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="soak-rss", daemon=True)
+        self._thread.start()
+
+    def sample(self):
+        self.samples.append((round(time.monotonic() - self._began, 1),
+                             {package: rss_mb(pid) for package, pid in self.pids.items()}))
+        return self.samples[-1][1]
+
+    def _run(self):
+        while not self._stop.wait(RSS_PERIOD_S):
+            self.sample()
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(5)
+
+
+def estimator_skipped(graph):
+    """The estimator node's running count of skipped frames, from its periodic report."""
+    counts = SKIPPED.findall(graph.nodes["ego_pose_estimator"].output())
+    return int(counts[-1][0]) if counts else 0
+
+
+def run_soak(minutes, out, calibration=None, mocap=None, seconds=DEMO_SECONDS, progress=print):
+    from egomocap.bags import make_bag
+    from egomocap.paths import REPOSITORY_DATA, default_calibration
+    from egomocap.ros_env import claim_domain_id, localhost_environment
+
+    if not minutes > 0:
+        raise ValueError(f"--minutes must be positive (got {minutes})")
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise ValueError(f"--out {out}: exists and is not empty")
+    mocap = Path(mocap) if mocap else REPOSITORY_DATA / DEMO_CLIP
+    calibration = Path(calibration) if calibration else default_calibration()
+    out.mkdir(parents=True, exist_ok=True)
+    bag = out / "bag"
+    progress(make_bag(mocap, bag, calibration, max_frames=int(round(seconds * FPS)), storage="mcap").line())
+    lease = claim_domain_id()
+    try:
+        env = localhost_environment(lease.domain_id)
+        replays, skipped, rss = _soak(bag, out, calibration, env, minutes, progress)
+    finally:
+        lease.release()
+    summary = soak_summary(replays, skipped)
+    summary.update({"minutes": minutes, "bag": str(bag), "replays": replays, "rss_mb": rss})
+    (out / "soak.json").write_text(json.dumps(summary, indent=2))
+    progress(soak_table(summary))
+    return summary
+
+
+def _soak(bag, out, calibration, env, minutes, progress):
+    """The replays, the estimator's final count of skipped frames, and the memory samples."""
+    from egomocap.graph import NodeGraph, input_parameters
+
+    listener = StampListener(env)
+    replays = []
+    try:
+        with NodeGraph(calibration, out / "logs", parameters={"ego_pose_estimator": input_parameters("compressed")},
+                       env=env) as graph:
+            graph.start()
+            sampler = MemorySampler({package: node.proc.pid for package, node in graph.nodes.items()})
+            try:
+                expected = {topics.IMAGE_COMPRESSED: 2, topics.CAMERA_ODOM: 1, topics.GLOBAL_POSE: 1}
+                if not wait_for_subscriptions(expected, 30.0, env):
+                    raise RuntimeError("the nodes and the listener did not all subscribe within 30 s")
+                end = time.monotonic() + 60.0 * minutes
+                while time.monotonic() < end:
+                    replays.append(_replay(len(replays), bag, env, graph, listener, sampler, progress))
+                    if graph.exited():
+                        raise RuntimeError(f"node exited during the soak: {graph.exited()}; logs in {out / 'logs'}")
+                time.sleep(SKIP_REPORT_S + 1.0)  # the estimator's last count of skipped frames
+                skipped = estimator_skipped(graph)
+            finally:
+                sampler.close()
+    finally:
+        listener.close()
+    return replays, skipped, sampler.samples
+
+
+def _replay(index, bag, env, graph, listener, sampler, progress):
+    skipped_before = estimator_skipped(graph)
+    began = time.monotonic()
+    play = subprocess.run(egomocap_command("bag", "play", bag, "--topics", topics.IMAGE_COMPRESSED,
+                                           topics.CAMERA_ODOM),
+                          capture_output=True, text=True, env=child_environment(env))
+    if play.returncode != 0:
+        raise RuntimeError(f"bag play exited with status {play.returncode}:\n{play.stdout[-2000:]}{play.stderr[-2000:]}")
+    stamps = listener.image_stamps()
+    deadline = time.monotonic() + DRAIN_S
+    while listener.poses_for(stamps) < len(stamps) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    images, poses = listener.take()
+    latency = np.array([(poses[s] - t) / 1e6 for s, t in images.items() if s in poses])
+    memory = sampler.sample()
+    record = {"replay": index, "seconds": round(time.monotonic() - began, 1), "frames_in": len(images),
+              "frames_out": sum(1 for s in images if s in poses),
+              # The estimator reports its count every 5 s: a skip may show in the next replay's figure.
+              "skipped_by_estimator": estimator_skipped(graph) - skipped_before,
+              "latency_ms_p50": round(float(np.percentile(latency, 50)), 1) if len(latency) else None,
+              "latency_ms_p95": round(float(np.percentile(latency, 95)), 1) if len(latency) else None,
+              "rss_mb": {package: round(mb, 1) if mb else None for package, mb in memory.items()}}
+    progress(f"soak: replay {index + 1}: {record['frames_in']} frames in, {record['frames_out']} out, "
+             f"{record['skipped_by_estimator']} skipped, latency p50 {record['latency_ms_p50']} / p95 "
+             f"{record['latency_ms_p95']} ms, RSS " + ", ".join(f"{p} {mb} MB" for p, mb in record["rss_mb"].items()))
+    return record
+
+
+def soak_summary(replays, skipped):
+    """Totals; each node's memory growth after warm-up (the end of the first replay): the most
+    and at the end; the frames lost beyond those the estimator counted as skipped."""
+    frames_in = sum(r["frames_in"] for r in replays)
+    frames_out = sum(r["frames_out"] for r in replays)
+    growth = {}
+    for package, warm in (replays[0]["rss_mb"].items() if replays else ()):
+        later = [r["rss_mb"][package] for r in replays[1:] if r["rss_mb"][package] is not None]
+        growth[package] = {"max": round(max(later) - warm, 1), "end": round(later[-1] - warm, 1)} if later else None
+    p50 = [r["latency_ms_p50"] for r in replays if r["latency_ms_p50"] is not None]
+    p95 = [r["latency_ms_p95"] for r in replays if r["latency_ms_p95"] is not None]
+    return {"replays_done": len(replays), "frames_in": frames_in, "frames_out": frames_out,
+            "skipped_by_estimator": skipped, "lost_uncounted": frames_in - frames_out - skipped,
+            "rss_growth_after_warmup_mb": growth,
+            "latency_ms_p50_median": round(float(np.median(p50)), 1) if p50 else None,
+            "latency_ms_p95_max": round(float(np.max(p95)), 1) if p95 else None}
+
+
+def soak_table(summary):
+    rows = [("replays", summary["replays_done"]), ("frames in", summary["frames_in"]),
+            ("frames out (/ego/global_pose)", summary["frames_out"]),
+            ("skipped, counted by the estimator", summary["skipped_by_estimator"]),
+            ("lost without being counted", summary["lost_uncounted"]),
+            ("latency p50 (median over replays)", f"{summary['latency_ms_p50_median']} ms"),
+            ("latency p95 (worst replay)", f"{summary['latency_ms_p95_max']} ms")]
+    rows += [(f"RSS growth after warm-up, {package}", f"max {mb['max']} MB, at the end {mb['end']} MB" if mb else "n/a")
+             for package, mb in summary["rss_growth_after_warmup_mb"].items()]
+    width = max(len(name) for name, _ in rows)
+    lines = [f"| {'soak, ' + str(summary['minutes']) + ' min':<{width}} | value |", f"|{'-' * (width + 2)}|-------|"]
+    return "\n".join(lines + [f"| {name:<{width}} | {value} |" for name, value in rows])
+
+
+def add_soak_command(commands):
+    parser = commands.add_parser("soak", help="the demo bag replayed back to back through the node graph: memory, "
+                                              "frames and latency over time")
+    parser.add_argument("--minutes", type=float, required=True, help="how long to keep replaying")
+    parser.add_argument("--out", default="soak_out", help="output folder (default soak_out/; must be new or empty)")
+    parser.add_argument("--mocap", help=f"mocap clip (default: data/{DEMO_CLIP})")
+    parser.add_argument("--calibration", help="OCamCalib JSON (default: the Mo2Cap2 rig)")
+    parser.add_argument("--seconds", type=float, default=DEMO_SECONDS, help="how much of the clip one replay plays")
+    parser.set_defaults(run=lambda args: run_soak(args.minutes, args.out, args.calibration, args.mocap,
+                                                  args.seconds) and None)

@@ -1,0 +1,40 @@
+"""Child processes that never outlive the process that started them (ROS-free).
+
+A parent starts a child with :func:`child_environment`; the child calls :func:`die_with_parent`
+first thing. That sets the child's parent-death signal (Linux ``prctl(PR_SET_PDEATHSIG)``), so
+the kernel sends it SIGTERM however the parent ends, SIGKILL included, and the child stops as on
+Ctrl-C (rclpy handles SIGTERM like SIGINT). A parent that died before the call is caught by
+comparing the parent's pid. The variable is removed from the child's environment, so its own
+children are asked again, by it.
+
+The kernel ties the signal to the parent *thread* that forked: start such children from a thread
+that lives as long as they should (the main thread, as the launcher, demo and tests do).
+"""
+
+import ctypes
+import os
+import signal
+import sys
+
+PARENT_PID_VARIABLE = "EGOMOCAP_DIE_WITH_PARENT"
+_PR_SET_PDEATHSIG = 1
+
+
+def child_environment(env=None):
+    """A copy of ``env`` (default os.environ) that asks the child to die with this process."""
+    env = dict(os.environ if env is None else env)
+    env[PARENT_PID_VARIABLE] = str(os.getpid())
+    return env
+
+
+def die_with_parent(signum=signal.SIGTERM):
+    """If this process was started with :func:`child_environment`, receive ``signum`` when the
+    parent ends; stop at once if it has already gone. Elsewhere than on Linux, nothing."""
+    expected = os.environ.pop(PARENT_PID_VARIABLE, None)
+    if not expected or not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(_PR_SET_PDEATHSIG, int(signum), 0, 0, 0) != 0:
+        raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    if os.getppid() != int(expected):
+        os.kill(os.getpid(), signum)
