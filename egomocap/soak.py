@@ -57,6 +57,7 @@ class StampListener:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from geometry_msgs.msg import PoseArray
+        from nav_msgs.msg import Odometry
         from sensor_msgs.msg import CompressedImage
 
         os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
@@ -66,10 +67,15 @@ class StampListener:
         self.node = rclpy.create_node(f"egomocap_soak_{os.getpid()}", context=self.context,
                                       start_parameter_services=False)
         self._lock = threading.Lock()
-        self.images, self.poses = {}, {}
-        self.node.create_subscription(CompressedImage, topics.IMAGE_COMPRESSED, self._on(self.images),
+        self.images, self.estimates, self.poses = {}, {}, {}
+        self.node.create_subscription(CompressedImage, topics.IMAGE_COMPRESSED, self._on("images"),
                                       topics.qos(topics.IMAGE_DEPTH * 20), raw=True)
-        self.node.create_subscription(PoseArray, topics.GLOBAL_POSE, self._on(self.poses),
+        # Odometry too, only so that the player can wait for two subscribers on each of its topics.
+        self.node.create_subscription(Odometry, topics.CAMERA_ODOM, lambda cdr: None,
+                                      topics.qos(topics.ODOMETRY_DEPTH), raw=True)
+        self.node.create_subscription(PoseArray, topics.LOCAL_POSE, self._on("estimates"),
+                                      topics.qos(topics.POSE_DEPTH * 4), raw=True)
+        self.node.create_subscription(PoseArray, topics.GLOBAL_POSE, self._on("poses"),
                                       topics.qos(topics.POSE_DEPTH * 4), raw=True)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -80,15 +86,16 @@ class StampListener:
         def receive(cdr):
             now = time.monotonic_ns()
             with self._lock:
-                table.setdefault(header_stamp_ns(cdr), now)
+                getattr(self, table).setdefault(header_stamp_ns(cdr), now)
         return receive
 
     def take(self):
-        """What arrived since the last call: ({stamp: image receive ns}, {stamp: pose receive ns})."""
+        """What arrived since the last call, {stamp: receive ns} each: images, the estimator's
+        local poses, the optimiser's global poses."""
         with self._lock:
-            images, poses = self.images, self.poses
-            self.images, self.poses = {}, {}
-        return images, poses
+            taken = self.images, self.estimates, self.poses
+            self.images, self.estimates, self.poses = {}, {}, {}
+        return taken
 
     def image_stamps(self):
         with self._lock:
@@ -178,7 +185,7 @@ def _soak(bag, out, calibration, env, minutes, progress):
             graph.start()
             sampler = MemorySampler({package: node.proc.pid for package, node in graph.nodes.items()})
             try:
-                expected = {topics.IMAGE_COMPRESSED: 2, topics.CAMERA_ODOM: 1, topics.GLOBAL_POSE: 1}
+                expected = {topics.IMAGE_COMPRESSED: 2, topics.CAMERA_ODOM: 2, topics.GLOBAL_POSE: 1}
                 if not wait_for_subscriptions(expected, 30.0, env):
                     raise RuntimeError("the nodes and the listener did not all subscribe within 30 s")
                 end = time.monotonic() + 60.0 * minutes
@@ -198,8 +205,11 @@ def _soak(bag, out, calibration, env, minutes, progress):
 def _replay(index, bag, env, graph, listener, sampler, progress):
     skipped_before = estimator_skipped(graph)
     began = time.monotonic()
+    # Each played topic has two subscribers (a node and the listener): wait for both, or the
+    # first frames would go out before the new player's publishers have matched them.
     play = subprocess.run(egomocap_command("bag", "play", bag, "--topics", topics.IMAGE_COMPRESSED,
-                                           topics.CAMERA_ODOM),
+                                           topics.CAMERA_ODOM, "--wait-for-subscribers", 30,
+                                           "--min-subscribers", 2),
                           capture_output=True, text=True, env=child_environment(env))
     if play.returncode != 0:
         raise RuntimeError(f"bag play exited with status {play.returncode}:\n{play.stdout[-2000:]}{play.stderr[-2000:]}")
@@ -207,17 +217,19 @@ def _replay(index, bag, env, graph, listener, sampler, progress):
     deadline = time.monotonic() + DRAIN_S
     while listener.poses_for(stamps) < len(stamps) and time.monotonic() < deadline:
         time.sleep(0.1)
-    images, poses = listener.take()
+    images, estimates, poses = listener.take()
     latency = np.array([(poses[s] - t) / 1e6 for s, t in images.items() if s in poses])
     memory = sampler.sample()
     record = {"replay": index, "seconds": round(time.monotonic() - began, 1), "frames_in": len(images),
+              "estimated": sum(1 for s in images if s in estimates),
               "frames_out": sum(1 for s in images if s in poses),
               # The estimator reports its count every 5 s: a skip may show in the next replay's figure.
               "skipped_by_estimator": estimator_skipped(graph) - skipped_before,
               "latency_ms_p50": round(float(np.percentile(latency, 50)), 1) if len(latency) else None,
               "latency_ms_p95": round(float(np.percentile(latency, 95)), 1) if len(latency) else None,
               "rss_mb": {package: round(mb, 1) if mb else None for package, mb in memory.items()}}
-    progress(f"soak: replay {index + 1}: {record['frames_in']} frames in, {record['frames_out']} out, "
+    progress(f"soak: replay {index + 1}: {record['frames_in']} frames in, {record['estimated']} estimated, "
+             f"{record['frames_out']} out, "
              f"{record['skipped_by_estimator']} skipped, latency p50 {record['latency_ms_p50']} / p95 "
              f"{record['latency_ms_p95']} ms, RSS " + ", ".join(f"{p} {mb} MB" for p, mb in record["rss_mb"].items()))
     return record

@@ -1,6 +1,7 @@
 """`egomocap launch`: both nodes from the pip install with their packaged parameter files, on the
 graph until Ctrl-C; the launch file of full ROS installs passes the same files."""
 
+import json
 import os
 import signal
 import subprocess
@@ -99,3 +100,19 @@ def test_node_commands_use_the_packaged_parameter_files_like_the_launch_file():
     assert parse_overrides(["a:=1", "b:=x:=y"], "--p") == {"a": "1", "b": "x:=y"}
     with pytest.raises(ValueError, match="expected NAME:=VALUE"):
         parse_overrides(["a=1"], "--estimator-param")
+
+
+def test_soak_replays_the_bag_through_the_graph_and_accounts_for_every_frame(tmp_path):
+    out = tmp_path / "soak"
+    result = subprocess.run([str(EGOMOCAP), "soak", "--minutes", "0.2", "--seconds", "4", "--out", str(out)],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary = json.loads((out / "soak.json").read_text())
+    assert summary["replays_done"] >= 2 and len(summary["replays"]) == summary["replays_done"]
+    assert all(r["frames_in"] == 100 for r in summary["replays"])
+    # Whatever the machine's load: a frame either comes out or is counted as skipped.
+    assert summary["lost_uncounted"] == 0
+    assert summary["frames_out"] + summary["skipped_by_estimator"] == 100 * summary["replays_done"]
+    assert set(summary["rss_growth_after_warmup_mb"]) == {"ego_pose_estimator", "ego_global_optimizer"}
+    assert all(mb > 100 for _, sample in summary["rss_mb"] for mb in sample.values())
+    assert "| lost without being counted" in result.stdout
