@@ -5,8 +5,10 @@ bare traceback (CONTRACT.md).
 """
 
 import argparse
+import faulthandler
 import json
 import math
+import signal
 import sys
 
 import numpy as np
@@ -103,6 +105,7 @@ def main(argv=None):
     from ego_msgs_py.lifetime import die_with_parent
 
     die_with_parent()  # started by the demo, the bench or a test: end with it
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where a stuck run is
     args = build_parser().parse_args(argv)
     try:
         return args.run(args) or 0

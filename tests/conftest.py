@@ -147,8 +147,14 @@ class ProcessGroup:
         try:
             return proc.wait(timeout)
         except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGUSR1)  # egomocap dumps its threads' stacks (faulthandler)
+            try:
+                proc.wait(2.0)
+            except subprocess.TimeoutExpired:
+                pass
             self.kill_tree(proc)
-            raise
+            pytest.fail(f"{proc.args[0]} did not stop within {timeout} s of SIGINT; its output:\n"
+                        + self.output(proc)[-6000:], pytrace=False)
 
     @staticmethod
     def descendants(pid):
@@ -182,7 +188,7 @@ class ProcessGroup:
             if proc.poll() is None:
                 try:
                     self.interrupt(proc, timeout=15)
-                except subprocess.TimeoutExpired:
+                except pytest.fail.Exception:
                     pass
             proc.log.close()
 
