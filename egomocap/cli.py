@@ -105,7 +105,8 @@ def main(argv=None):
     from ego_msgs_py.lifetime import die_with_parent
 
     die_with_parent()  # started by the demo, the bench or a test: end with it
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where a stuck run is
+    # `kill -USR1 PID` prints where each thread of a stuck run is (stderr, the process's own).
+    faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
     args = build_parser().parse_args(argv)
     try:
         return args.run(args) or 0

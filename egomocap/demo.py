@@ -72,17 +72,18 @@ class LiveRun:
 
 
 def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=None, during_play=None,
-             settle_s=4.0, progress=print):
+             settle_s=4.0, progress=print, estimator_parameters=None):
     """The node graph on ``bags`` (one bag or a list, played one after the other): nodes,
     recorder and player as separate processes on ``env`` (which must keep DDS on loopback, see
     :func:`egomocap.ros_env.localhost_environment`). ``during_play(graph, player, bag)`` may act
-    on the graph while a bag plays (the tests restart a node). Returns a :class:`LiveRun`; the
+    on the graph while a bag plays (the tests restart a node); ``estimator_parameters`` and
+    ``optimizer_parameters`` override the nodes' parameter files. Returns a :class:`LiveRun`; the
     recording is ``out_dir/recording``."""
     from egomocap.graph import NodeGraph, input_parameters
 
     out_dir = Path(out_dir)
     recording = out_dir / "recording"
-    parameters = {"ego_pose_estimator": input_parameters("compressed"),
+    parameters = {"ego_pose_estimator": {**input_parameters("compressed"), **(estimator_parameters or {})},
                   "ego_global_optimizer": dict(optimizer_parameters or {})}
     with NodeGraph(calibration, out_dir / "logs", parameters=parameters, env=env) as graph:
         began = time.monotonic()

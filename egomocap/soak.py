@@ -145,13 +145,15 @@ def estimator_skipped(graph):
     return int(counts[-1][0]) if counts else 0
 
 
-def run_soak(minutes, out, calibration=None, mocap=None, seconds=DEMO_SECONDS, progress=print):
+def run_soak(minutes, out, calibration=None, mocap=None, seconds=DEMO_SECONDS, max_replays=None, progress=print):
     from egomocap.bags import make_bag
     from egomocap.paths import REPOSITORY_DATA, default_calibration
     from egomocap.ros_env import claim_domain_id, localhost_environment
 
     if not minutes > 0:
         raise ValueError(f"--minutes must be positive (got {minutes})")
+    if max_replays is not None and max_replays < 1:
+        raise ValueError(f"--replays must be at least 1 (got {max_replays})")
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"--out {out}: exists and is not empty")
@@ -163,7 +165,7 @@ def run_soak(minutes, out, calibration=None, mocap=None, seconds=DEMO_SECONDS, p
     lease = claim_domain_id()
     try:
         env = localhost_environment(lease.domain_id)
-        replays, skipped, rss = _soak(bag, out, calibration, env, minutes, progress)
+        replays, skipped, rss = _soak(bag, out, calibration, env, minutes, max_replays, progress)
     finally:
         lease.release()
     summary = soak_summary(replays, skipped)
@@ -173,7 +175,7 @@ def run_soak(minutes, out, calibration=None, mocap=None, seconds=DEMO_SECONDS, p
     return summary
 
 
-def _soak(bag, out, calibration, env, minutes, progress):
+def _soak(bag, out, calibration, env, minutes, max_replays, progress):
     """The replays, the estimator's final count of skipped frames, and the memory samples."""
     from egomocap.graph import NodeGraph, input_parameters
 
@@ -189,7 +191,7 @@ def _soak(bag, out, calibration, env, minutes, progress):
                 if not wait_for_subscriptions(expected, 30.0, env):
                     raise RuntimeError("the nodes and the listener did not all subscribe within 30 s")
                 end = time.monotonic() + 60.0 * minutes
-                while time.monotonic() < end:
+                while time.monotonic() < end and (max_replays is None or len(replays) < max_replays):
                     replays.append(_replay(len(replays), bag, env, graph, listener, sampler, progress))
                     if graph.exited():
                         raise RuntimeError(f"node exited during the soak: {graph.exited()}; logs in {out / 'logs'}")
@@ -275,5 +277,6 @@ def add_soak_command(commands):
     parser.add_argument("--mocap", help=f"mocap clip (default: data/{DEMO_CLIP})")
     parser.add_argument("--calibration", help="OCamCalib JSON (default: the Mo2Cap2 rig)")
     parser.add_argument("--seconds", type=float, default=DEMO_SECONDS, help="how much of the clip one replay plays")
+    parser.add_argument("--replays", type=int, help="stop after this many replays, if the minutes have not run out")
     parser.set_defaults(run=lambda args: run_soak(args.minutes, args.out, args.calibration, args.mocap,
-                                                  args.seconds) and None)
+                                                  args.seconds, args.replays) and None)

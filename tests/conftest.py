@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -82,6 +83,25 @@ def clean_fastdds_shared_memory():
     subprocess.run([str(Path(sys.executable).parent / "fastdds"), "shm", "clean"], capture_output=True, check=False)
 
 
+def signal_masks(pid="self", tid=None):
+    """SigBlk and SigIgn of a process (or of one of its threads), as text."""
+    path = Path(f"/proc/{pid}/task/{tid}/status") if tid else Path(f"/proc/{pid}/status")
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return "gone"
+    return ", ".join(line.replace("\t", " ") for line in lines if line.startswith(("SigBlk", "SigIgn")))
+
+
+def sigint_reaches_the_test_process():
+    """Whether SIGINT is neither blocked nor ignored in the main thread, from which tests start
+    their processes: a child inherits both, and would not stop on Ctrl-C."""
+    status = Path(f"/proc/self/task/{threading.main_thread().native_id}/status").read_text()
+    fields = dict(line.split(":\t", 1) for line in status.splitlines() if ":\t" in line)
+    bit = 1 << (signal.SIGINT - 1)
+    return not (int(fields["SigBlk"], 16) & bit or int(fields["SigIgn"], 16) & bit)
+
+
 @pytest.fixture(autouse=True)
 def no_process_outlives_its_test(request):
     """Every process a test starts (directly, through egomocap, or a node's launcher) must have
@@ -94,6 +114,11 @@ def no_process_outlives_its_test(request):
     deadline = time.monotonic() + 10.0  # for processes that are stopping on their own
     while (left := processes_marked(mark)) and time.monotonic() < deadline:
         time.sleep(0.1)
+    if not sigint_reaches_the_test_process():
+        masks = signal_masks(tid=threading.main_thread().native_id)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        pytest.fail(f"the test left SIGINT blocked or ignored in the test process ({masks}); restored", pytrace=False)
     if left:
         for pid in left:
             try:
@@ -147,13 +172,14 @@ class ProcessGroup:
         try:
             return proc.wait(timeout)
         except subprocess.TimeoutExpired:
+            masks = signal_masks(proc.pid)
             os.kill(proc.pid, signal.SIGUSR1)  # egomocap dumps its threads' stacks (faulthandler)
             try:
                 proc.wait(2.0)
             except subprocess.TimeoutExpired:
                 pass
             self.kill_tree(proc)
-            pytest.fail(f"{proc.args[0]} did not stop within {timeout} s of SIGINT; its output:\n"
+            pytest.fail(f"{proc.args[0]} did not stop within {timeout} s of SIGINT ({masks}); its output:\n"
                         + self.output(proc)[-6000:], pytrace=False)
 
     @staticmethod

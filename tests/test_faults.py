@@ -20,7 +20,7 @@ import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Writer
 
-from data_files import CALIBRATIONS, DEMO_CLIP
+from data_files import CALIBRATIONS, DEMO_CLIP, LOSSLESS_ESTIMATOR
 from ros_peer import InTestNode
 from ego_msgs_py import topics
 from egomocap.bags import (BAG_VERSION, STORAGES, Bag, _typestore, make_bag, message_class, read_messages,
@@ -77,7 +77,7 @@ def test_odometry_silent_for_5_s_then_back(bag, tmp_path):
 
     faulty = rewrite(bag, tmp_path / "silent", drop_odometry)
     run = live_run(faulty, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), settle_s=2.5,
-                   progress=lambda line: None)
+                   progress=lambda line: None, estimator_parameters=LOSSLESS_ESTIMATOR)
     live = live_results(faulty, run.recording)
     assert sorted(live.stamps_out) == list(live.stamps_in)  # every frame out once, none lost
     world = live.world
@@ -110,7 +110,7 @@ def test_stamps_that_jump_back_start_a_new_stream_and_lose_nothing(bag, tmp_path
 
     faulty = rewrite(bag, tmp_path / "jump", reset_clock)
     run = live_run(faulty, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), settle_s=2.5,
-                   progress=lambda line: None)
+                   progress=lambda line: None, estimator_parameters=LOSSLESS_ESTIMATOR)
     out = [stamp_ns(m) for _, m in read_messages(run.recording, topics.GLOBAL_POSE)]
     played = [stamp_ns(m) for _, m in read_messages(faulty, topics.IMAGE_COMPRESSED)]
     assert sorted(out) == sorted(played) and len(out) == FRAMES  # each frame once, both streams

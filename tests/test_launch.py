@@ -104,11 +104,12 @@ def test_node_commands_use_the_packaged_parameter_files_like_the_launch_file():
 
 def test_soak_replays_the_bag_through_the_graph_and_accounts_for_every_frame(tmp_path):
     out = tmp_path / "soak"
-    result = subprocess.run([str(EGOMOCAP), "soak", "--minutes", "0.2", "--seconds", "4", "--out", str(out)],
+    result = subprocess.run([str(EGOMOCAP), "soak", "--minutes", "5", "--replays", "2", "--seconds", "4",
+                             "--out", str(out)],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
     summary = json.loads((out / "soak.json").read_text())
-    assert summary["replays_done"] >= 2 and len(summary["replays"]) == summary["replays_done"]
+    assert summary["replays_done"] == 2 and len(summary["replays"]) == 2
     assert all(r["frames_in"] == 100 for r in summary["replays"])
     # Whatever the machine's load: a frame either comes out or is counted as skipped.
     assert summary["lost_uncounted"] == 0

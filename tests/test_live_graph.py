@@ -17,7 +17,7 @@ import pytest
 from egomocap.bags import make_bag
 from egomocap.demo import METRIC_KEYS, latency_figures, live_results, live_run
 
-from data_files import CALIBRATIONS, DEMO_CLIP
+from data_files import CALIBRATIONS, DEMO_CLIP, LOSSLESS_ESTIMATOR
 
 CLIP = DEMO_CLIP  # test split: held out from training
 FRAMES = 500  # 20 s at 25 fps
@@ -31,7 +31,8 @@ def bag(tmp_path_factory):
 
 
 def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
-    run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), progress=lambda line: None)
+    run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), progress=lambda line: None,
+                   estimator_parameters=LOSSLESS_ESTIMATOR)
     live = live_results(bag, run.recording)
     assert len(live.stamps_in) == FRAMES
     assert sorted(live.stamps_out) == list(live.stamps_in), run.record_output  # each frame once, its own stamp

@@ -127,6 +127,7 @@ class PoseEstimatorNode(Node):
     def destroy_node(self):
         self.mailbox.close()
         self.worker.join(timeout=5.0)
+        self._report_skipped()  # the last count, so that a run's log accounts for every frame
         return super().destroy_node()
 
 
