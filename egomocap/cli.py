@@ -102,9 +102,10 @@ def build_parser():
 
 
 def main(argv=None):
-    from ego_msgs_py.lifetime import die_with_parent
+    from ego_msgs_py.lifetime import answer_ctrl_c, die_with_parent
 
     die_with_parent()  # started by the demo, the bench or a test: end with it
+    answer_ctrl_c()
     # `kill -USR1 PID` prints where each thread of a stuck run is (stderr, the process's own).
     faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
     args = build_parser().parse_args(argv)

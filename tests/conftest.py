@@ -29,6 +29,9 @@ def _full_data_missing():
 
 
 def pytest_configure(config):
+    from ego_msgs_py.lifetime import answer_ctrl_c
+
+    answer_ctrl_c()  # run as a background job, the suite would hand an ignored SIGINT to all it starts
     config.addinivalue_line("markers", "full_data: needs the full development data set, not only data/")
     if not FULL_DATA_FOUND and os.environ.get("EGOMOCAP_REQUIRE_FULL_DATA") == "1":
         raise pytest.UsageError(f"EGOMOCAP_REQUIRE_FULL_DATA=1, but {_full_data_missing()}")

@@ -15,6 +15,7 @@ import ctypes
 import os
 import signal
 import sys
+import threading
 
 PARENT_PID_VARIABLE = "EGOMOCAP_DIE_WITH_PARENT"
 _PR_SET_PDEATHSIG = 1
@@ -25,6 +26,16 @@ def child_environment(env=None):
     env = dict(os.environ if env is None else env)
     env[PARENT_PID_VARIABLE] = str(os.getpid())
     return env
+
+
+def answer_ctrl_c():
+    """Make SIGINT raise KeyboardInterrupt whatever the parent left. A background job of a
+    non-interactive shell (``cmd &`` in a script, a CI runner) starts with SIGINT and SIGQUIT
+    ignored, every child inherits that, and a launcher would then never stop on Ctrl-C."""
+    if threading.current_thread() is not threading.main_thread():
+        return  # only the main thread may set handlers (and receives the signal)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def die_with_parent(signum=signal.SIGTERM):

@@ -77,9 +77,10 @@ def run_node(node_class, args=None):
     """
     import rclpy
 
-    from ego_msgs_py.lifetime import die_with_parent
+    from ego_msgs_py.lifetime import answer_ctrl_c, die_with_parent
 
     die_with_parent()  # a launcher that dies, however, takes its nodes with it
+    answer_ctrl_c()
     rclpy.init(args=args)
     try:
         node = node_class()
