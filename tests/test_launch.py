@@ -71,6 +71,18 @@ def test_no_node_outlives_the_launcher_whatever_signal_ends_it(processes, tmp_pa
         assert "Traceback" not in (tmp_path / f"{package}.log").read_text()
 
 
+def test_ctrl_c_stops_a_launch_started_with_sigint_ignored(processes, tmp_path):
+    """What a background job of a script gets (`egomocap launch &`, a CI runner): SIGINT and
+    SIGQUIT ignored, inherited by every child. Ctrl-C must still stop the launcher and its nodes."""
+    proc = processes.start(["sh", "-c", 'trap "" INT QUIT; exec "$@"', "sh", str(EGOMOCAP), "launch",
+                            "--calibration", str(CALIBRATIONS["mo2cap2"]), "--log-dir", str(tmp_path)], name="launch")
+    processes.wait_for_output(proc, "both nodes running", timeout=60)
+    nodes = processes.descendants(proc.pid)
+    assert processes.interrupt(proc) == 0, processes.output(proc)
+    assert "stopped (ego_pose_estimator 0, ego_global_optimizer 0)" in processes.output(proc)
+    assert alive(nodes) == []
+
+
 def test_launch_reports_a_node_that_will_not_start_in_one_line(tmp_path):
     result = subprocess.run([str(EGOMOCAP), "launch", "--calibration", str(CALIBRATIONS["mo2cap2"]),
                              "--optimizer-param", "segment_overlap:=12", "--log-dir", str(tmp_path)],
