@@ -69,6 +69,33 @@ def test_colcon_installed_node_starts_with_its_params_file_and_stops_on_ctrl_c(p
     assert "Traceback" not in processes.output(proc)
 
 
+SLOW_STARTING_NODE = """
+import os, signal, sys, time
+from rclpy.node import Node
+from ego_msgs_py.node_support import run_node
+
+class SlowStart(Node):
+    def __init__(self):
+        super().__init__("slow_start")
+        print("loading", flush=True)
+        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C lands while the node is still loading
+        time.sleep(5.0)
+
+sys.exit(run_node(SlowStart))
+"""
+
+
+def test_ctrl_c_while_a_node_starts_is_a_clean_stop(processes, tmp_path):
+    """A node still loading (torch, priors) when Ctrl-C comes exits 0 without a traceback: CI
+    once saw the optimiser die of its SIGINT there (-2), from a KeyboardInterrupt re-raised."""
+    script = tmp_path / "slow_start.py"
+    script.write_text(SLOW_STARTING_NODE)
+    proc = processes.python(script)
+    assert proc.wait(30) == 0, processes.output(proc)
+    assert "loading" in processes.output(proc)
+    assert "Traceback" not in processes.output(proc)
+
+
 @pytest.mark.parametrize("package", sorted(NODES))
 def test_pip_installed_node_starts(processes, package):
     console_script, _, _ = NODES[package]

@@ -88,9 +88,12 @@ def run_node(node_class, args=None):
         print(f"{node_class.__name__}: error: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    except (KeyboardInterrupt, Exception):
-        # Ctrl-C while the node was starting (loading a model, say) invalidates the context, and
-        # whatever rcl call came next fails: a clean stop, not an error.
+    except KeyboardInterrupt:  # Ctrl-C while the node was starting (loading a model, say)
+        rclpy.try_shutdown()
+        return 0
+    except Exception:
+        # SIGTERM while starting shuts the context down, and whatever rcl call came next fails:
+        # a clean stop, not an error.
         if rclpy.ok():
             raise
         rclpy.try_shutdown()
