@@ -14,7 +14,7 @@ ROS_SOURCES := $(shell find ros_ws/src -type f -not -path '*/__pycache__/*' 2>/d
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export FASTRTPS_DEFAULT_PROFILES_FILE := $(CURDIR)/egomocap/config/fastdds_localhost_shm.xml
 
-.PHONY: install demo test clean
+.PHONY: install demo test test-under-load clean
 
 install: $(INSTALLED) $(BUILT)
 
@@ -42,6 +42,10 @@ demo: install
 
 test: install
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+# The suite twice in a row beside two busy loops (issue 18's check; about 35 min on 2 cores).
+test-under-load: install
+	$(BIN)/python tests/under_load.py --hogs 2 --runs 2
 
 clean:
 	rm -rf ros_ws/build ros_ws/install ros_ws/log

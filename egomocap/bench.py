@@ -154,7 +154,7 @@ def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
             for run in range(runs):
                 out = folder / f"run{run}"
                 out.mkdir()
-                result = live_run(bag, out, calibration, env, settle_s=2.5, progress=lambda line: None)
+                result = live_run(bag, out, calibration, env, progress=lambda line: None)
                 live = live_results(bag, result.recording)
                 per_run.append(latency_figures(live.latency_ms))
                 dropped += len(set(live.stamps_in.tolist()) - set(live.stamps_out))

@@ -16,7 +16,6 @@ latency figures and the integration test.
 """
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -41,28 +40,6 @@ def egomocap_command(*args):
     return [sys.executable, "-m", "egomocap.cli", *map(str, args)]
 
 
-def wait_for_subscriptions(expected, timeout, env):
-    """Wait until each topic of ``expected`` ({topic: count}) has that many subscriptions, seen
-    from a probe node in this process on ``env``'s domain; False at the timeout. This process
-    takes ``env``'s discovery settings, which DDS reads from the environment only."""
-    import rclpy
-
-    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
-                       if k in env})
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(env.get("ROS_DOMAIN_ID", 0)))
-    try:
-        probe = rclpy.create_node(f"egomocap_probe_{os.getpid()}", context=context, start_parameter_services=False)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if all(probe.count_subscribers(t) >= n for t, n in expected.items()):
-                return True
-            time.sleep(0.05)
-        return False
-    finally:
-        rclpy.shutdown(context=context)
-
-
 @dataclass
 class LiveRun:
     recording: Path
@@ -71,21 +48,31 @@ class LiveRun:
     restarts: int = 0
 
 
+SETTLE_TIMEOUT_S = 120.0  # after a play, the most the graph may take to give out its last frames
+
+
 def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=None, during_play=None,
-             settle_s=4.0, progress=print, estimator_parameters=None):
+             progress=print, estimator_parameters=None, settle_timeout_s=SETTLE_TIMEOUT_S):
     """The node graph on ``bags`` (one bag or a list, played one after the other): nodes,
     recorder and player as separate processes on ``env`` (which must keep DDS on loopback, see
-    :func:`egomocap.ros_env.localhost_environment`). ``during_play(graph, player, bag)`` may act
-    on the graph while a bag plays (the tests restart a node); ``estimator_parameters`` and
-    ``optimizer_parameters`` override the nodes' parameter files. Returns a :class:`LiveRun`; the
-    recording is ``out_dir/recording``."""
+    :func:`egomocap.ros_env.localhost_environment`). After each play it waits until both nodes
+    report that they have finished (:meth:`GraphProbe.wait_until_settled`), so a slow machine
+    only takes longer. ``during_play(graph, player, bag, probe)`` may act on the graph while a
+    bag plays (the tests restart a node; ``probe`` counts /ego/global_pose);
+    ``estimator_parameters`` and ``optimizer_parameters`` override the nodes' parameter files.
+    Returns a :class:`LiveRun`; the recording is ``out_dir/recording``."""
+    from geometry_msgs.msg import PoseArray
+
     from egomocap.graph import NodeGraph, input_parameters
+    from egomocap.graph_probe import GraphProbe
 
     out_dir = Path(out_dir)
     recording = out_dir / "recording"
     parameters = {"ego_pose_estimator": {**input_parameters("compressed"), **(estimator_parameters or {})},
                   "ego_global_optimizer": dict(optimizer_parameters or {})}
-    with NodeGraph(calibration, out_dir / "logs", parameters=parameters, env=env) as graph:
+    with NodeGraph(calibration, out_dir / "logs", parameters=parameters, env=env) as graph, \
+            GraphProbe(env, "egomocap_live_run") as probe:
+        probe.watch(PoseArray, topics.GLOBAL_POSE, topics.POSE_DEPTH * 4)
         began = time.monotonic()
         graph.start()
         progress(f"demo: node graph up in {time.monotonic() - began:.1f} s (logs in {out_dir / 'logs'})")
@@ -98,7 +85,7 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
             # The recorder on every topic; the nodes too on the inputs and the estimator's outputs.
             expected = {t: 1 for t in RECORDED_TOPICS} | {topics.IMAGE_COMPRESSED: 2, topics.HEATMAPS: 2,
                                                           topics.LOCAL_POSE: 2, topics.CAMERA_ODOM: 2}
-            if not wait_for_subscriptions(expected, 30.0, env):
+            if not probe.wait_for_subscriptions(expected, 30.0):
                 raise RuntimeError("the recorder did not subscribe within 30 s:\n" + _tail(record_log))
             plays = []
             for bag in [bags] if isinstance(bags, (str, Path)) else bags:
@@ -109,13 +96,16 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
                 player = subprocess.Popen(play, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                           env=child_environment(env), text=True)
                 if during_play is not None:
-                    during_play(graph, player, bag)
+                    during_play(graph, player, bag, probe)
                 output = player.communicate()[0]
                 plays.append((player.returncode, output))
                 if player.returncode != 0:
                     progress(f"demo: bag play exited with status {player.returncode}:\n{plays[-1][1]}")
-                # The optimiser gives out a stream's last frames once it has been idle for a while.
-                time.sleep(settle_s)
+                ended = time.monotonic()
+                if not probe.wait_until_settled(ended, settle_timeout_s):
+                    progress(f"demo: warning: the nodes had not finished {settle_timeout_s:g} s after the play "
+                             f"(estimator {probe.latest(topics.ESTIMATOR_STATUS)}, optimiser "
+                             f"{probe.latest(topics.OPTIMIZER_STATUS)})")
         finally:
             recorder.send_signal(2)
             try:

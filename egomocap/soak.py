@@ -2,18 +2,16 @@
 
 The node graph (:class:`~egomocap.graph.NodeGraph`) runs for the whole soak; the bag of the demo
 clip is played into it again and again (``bag play``, a separate process each time) until N
-minutes have passed. A listener in this process takes the stamps of every image played and of
-every /ego/global_pose, with their receive times (raw CDR, nothing deserialised), so nothing is
-recorded and a long soak needs no disk. It reports, per replay, frames in and out, the frames the
-estimator counted as skipped, the latency (image received -> its /ego/global_pose received) and
+minutes have passed. A probe in this process (:class:`~egomocap.graph_probe.GraphProbe`) takes
+the stamps of every image played and of every /ego/global_pose, with their receive times, so
+nothing is recorded and a long soak needs no disk; after each play it waits until both nodes
+report that they have finished. It reports, per replay, frames in and out, the frames the
+estimator counted as skipped (its /diagnostics), the latency (image received -> its /ego/global_pose received) and
 each node's resident memory; and, over the soak, the memory growth after warm-up (the first
 replay) and the frames lost without being counted.
 """
 
 import json
-import os
-import re
-import struct
 import subprocess
 import threading
 import time
@@ -23,13 +21,10 @@ import numpy as np
 
 from ego_msgs_py import topics
 from ego_msgs_py.lifetime import child_environment
-from ego_pose_estimator.node import SKIP_REPORT_S
 from egomocap.dataset import FPS
-from egomocap.demo import DEMO_CLIP, DEMO_SECONDS, egomocap_command, wait_for_subscriptions
+from egomocap.demo import DEMO_CLIP, DEMO_SECONDS, SETTLE_TIMEOUT_S, egomocap_command
 
 RSS_PERIOD_S = 5.0
-DRAIN_S = 10.0   # after a play, how long the last frames may take (the optimiser flushes an idle stream after 1 s)
-SKIPPED = re.compile(r"(\d+) and (\d+) in all")
 
 
 def rss_mb(pid):
@@ -43,75 +38,22 @@ def rss_mb(pid):
     return None
 
 
-def header_stamp_ns(cdr):
-    """The header stamp of a serialised stamped message (CDR: 4 bytes of encapsulation, then
-    std_msgs/Header's int32 sec and uint32 nanosec)."""
-    sec, nanosec = struct.unpack_from("<iI", cdr, 4)
-    return sec * 10**9 + nanosec
+def soak_probe(env):
+    """A probe that watches the images played, the estimator's local poses and the global poses,
+    and subscribes to the odometry only so that the player can wait for two subscribers on each
+    of its topics."""
+    from geometry_msgs.msg import PoseArray
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import CompressedImage
 
+    from egomocap.graph_probe import GraphProbe
 
-class StampListener:
-    """Receive times of images and global poses by stamp, per replay, in a thread of its own."""
-
-    def __init__(self, env):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from geometry_msgs.msg import PoseArray
-        from nav_msgs.msg import Odometry
-        from sensor_msgs.msg import CompressedImage
-
-        os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
-                           if k in env})
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=int(env.get("ROS_DOMAIN_ID", 0)))
-        self.node = rclpy.create_node(f"egomocap_soak_{os.getpid()}", context=self.context,
-                                      start_parameter_services=False)
-        self._lock = threading.Lock()
-        self.images, self.estimates, self.poses = {}, {}, {}
-        self.node.create_subscription(CompressedImage, topics.IMAGE_COMPRESSED, self._on("images"),
-                                      topics.qos(topics.IMAGE_DEPTH * 20), raw=True)
-        # Odometry too, only so that the player can wait for two subscribers on each of its topics.
-        self.node.create_subscription(Odometry, topics.CAMERA_ODOM, lambda cdr: None,
-                                      topics.qos(topics.ODOMETRY_DEPTH), raw=True)
-        self.node.create_subscription(PoseArray, topics.LOCAL_POSE, self._on("estimates"),
-                                      topics.qos(topics.POSE_DEPTH * 4), raw=True)
-        self.node.create_subscription(PoseArray, topics.GLOBAL_POSE, self._on("poses"),
-                                      topics.qos(topics.POSE_DEPTH * 4), raw=True)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self.executor.spin, name="soak-listener", daemon=True)
-        self._thread.start()
-
-    def _on(self, table):
-        def receive(cdr):
-            now = time.monotonic_ns()
-            with self._lock:
-                getattr(self, table).setdefault(header_stamp_ns(cdr), now)
-        return receive
-
-    def take(self):
-        """What arrived since the last call, {stamp: receive ns} each: images, the estimator's
-        local poses, the optimiser's global poses."""
-        with self._lock:
-            taken = self.images, self.estimates, self.poses
-            self.images, self.estimates, self.poses = {}, {}, {}
-        return taken
-
-    def image_stamps(self):
-        with self._lock:
-            return list(self.images)
-
-    def poses_for(self, stamps):
-        with self._lock:
-            return sum(1 for s in stamps if s in self.poses)
-
-    def close(self):
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-        self._thread.join(5)
+    probe = GraphProbe(env, "egomocap_soak")
+    probe.watch(CompressedImage, topics.IMAGE_COMPRESSED, topics.IMAGE_DEPTH * 20)
+    probe.subscribe_only(Odometry, topics.CAMERA_ODOM, topics.ODOMETRY_DEPTH)
+    probe.watch(PoseArray, topics.LOCAL_POSE, topics.POSE_DEPTH * 4)
+    probe.watch(PoseArray, topics.GLOBAL_POSE, topics.POSE_DEPTH * 4)
+    return probe
 
 
 class MemorySampler:
@@ -139,10 +81,10 @@ class MemorySampler:
         self._thread.join(5)
 
 
-def estimator_skipped(graph):
-    """The estimator node's running count of skipped frames, from its periodic report."""
-    counts = SKIPPED.findall(graph.nodes["ego_pose_estimator"].output())
-    return int(counts[-1][0]) if counts else 0
+def estimator_skipped(probe):
+    """The estimator node's running count of skipped frames, from its /diagnostics."""
+    figures = probe.latest(topics.ESTIMATOR_STATUS)
+    return int(figures["frames_skipped"]) if figures else 0
 
 
 def run_soak(minutes, out, calibration=None, mocap=None, seconds=DEMO_SECONDS, max_replays=None, progress=print):
@@ -179,35 +121,31 @@ def _soak(bag, out, calibration, env, minutes, max_replays, progress):
     """The replays, the estimator's final count of skipped frames, and the memory samples."""
     from egomocap.graph import NodeGraph, input_parameters
 
-    listener = StampListener(env)
     replays = []
-    try:
+    with soak_probe(env) as probe:
         with NodeGraph(calibration, out / "logs", parameters={"ego_pose_estimator": input_parameters("compressed")},
                        env=env) as graph:
             graph.start()
             sampler = MemorySampler({package: node.proc.pid for package, node in graph.nodes.items()})
             try:
                 expected = {topics.IMAGE_COMPRESSED: 2, topics.CAMERA_ODOM: 2, topics.GLOBAL_POSE: 1}
-                if not wait_for_subscriptions(expected, 30.0, env):
-                    raise RuntimeError("the nodes and the listener did not all subscribe within 30 s")
+                if not probe.wait_for_subscriptions(expected, 30.0):
+                    raise RuntimeError("the nodes and the probe did not all subscribe within 30 s")
                 end = time.monotonic() + 60.0 * minutes
                 while time.monotonic() < end and (max_replays is None or len(replays) < max_replays):
-                    replays.append(_replay(len(replays), bag, env, graph, listener, sampler, progress))
+                    replays.append(_replay(len(replays), bag, env, probe, sampler, progress))
                     if graph.exited():
                         raise RuntimeError(f"node exited during the soak: {graph.exited()}; logs in {out / 'logs'}")
-                time.sleep(SKIP_REPORT_S + 1.0)  # the estimator's last count of skipped frames
-                skipped = estimator_skipped(graph)
+                skipped = estimator_skipped(probe)
             finally:
                 sampler.close()
-    finally:
-        listener.close()
     return replays, skipped, sampler.samples
 
 
-def _replay(index, bag, env, graph, listener, sampler, progress):
-    skipped_before = estimator_skipped(graph)
+def _replay(index, bag, env, probe, sampler, progress):
+    skipped_before = estimator_skipped(probe)
     began = time.monotonic()
-    # Each played topic has two subscribers (a node and the listener): wait for both, or the
+    # Each played topic has two subscribers (a node and the probe): wait for both, or the
     # first frames would go out before the new player's publishers have matched them.
     play = subprocess.run(egomocap_command("bag", "play", bag, "--topics", topics.IMAGE_COMPRESSED,
                                            topics.CAMERA_ODOM, "--wait-for-subscribers", 30,
@@ -215,18 +153,16 @@ def _replay(index, bag, env, graph, listener, sampler, progress):
                           capture_output=True, text=True, env=child_environment(env))
     if play.returncode != 0:
         raise RuntimeError(f"bag play exited with status {play.returncode}:\n{play.stdout[-2000:]}{play.stderr[-2000:]}")
-    stamps = listener.image_stamps()
-    deadline = time.monotonic() + DRAIN_S
-    while listener.poses_for(stamps) < len(stamps) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    images, estimates, poses = listener.take()
+    if not probe.wait_until_settled(time.monotonic(), SETTLE_TIMEOUT_S):
+        progress(f"soak: warning: the nodes had not finished {SETTLE_TIMEOUT_S:g} s after replay {index + 1}")
+    images, estimates, poses = (probe.take(t) for t in (topics.IMAGE_COMPRESSED, topics.LOCAL_POSE,
+                                                         topics.GLOBAL_POSE))
     latency = np.array([(poses[s] - t) / 1e6 for s, t in images.items() if s in poses])
     memory = sampler.sample()
     record = {"replay": index, "seconds": round(time.monotonic() - began, 1), "frames_in": len(images),
               "estimated": sum(1 for s in images if s in estimates),
               "frames_out": sum(1 for s in images if s in poses),
-              # The estimator reports its count every 5 s: a skip may show in the next replay's figure.
-              "skipped_by_estimator": estimator_skipped(graph) - skipped_before,
+              "skipped_by_estimator": estimator_skipped(probe) - skipped_before,
               "latency_ms_p50": round(float(np.percentile(latency, 50)), 1) if len(latency) else None,
               "latency_ms_p95": round(float(np.percentile(latency, 95)), 1) if len(latency) else None,
               "rss_mb": {package: round(mb, 1) if mb else None for package, mb in memory.items()}}

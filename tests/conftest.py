@@ -17,6 +17,7 @@ import pytest
 
 from egomocap.ros_env import claim_domain_id, localhost_environment
 from data_files import CALIBRATIONS, FULL_DATA_FOUND, REPO
+from proc_table import all_pids, running, state_and_parent
 from egomocap.paths import FULL_DATA_HINT, full_data_candidates
 
 DOMAIN = claim_domain_id()
@@ -67,15 +68,13 @@ def processes_marked(mark):
     """Live processes (pid -> command line) whose environment carries ``TEST_MARK=mark``."""
     found = {}
     needle = f"{TEST_MARK}={mark}".encode()
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+    for pid in all_pids():
+        if pid == os.getpid():
             continue
         try:
-            if needle not in (entry / "environ").read_bytes().split(b"\0"):
+            if needle not in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0") or not running(pid):
                 continue
-            if (entry / "stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
-                continue  # exited, not yet reaped by its parent
-            found[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+            found[pid] = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
         except OSError:  # gone meanwhile, or not ours to read
             continue
     return found
@@ -189,13 +188,10 @@ class ProcessGroup:
     def descendants(pid):
         """The pids below ``pid`` in the process tree."""
         children = {}
-        for entry in Path("/proc").iterdir():
-            try:
-                if entry.name.isdigit():
-                    ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-                    children.setdefault(ppid, []).append(int(entry.name))
-            except OSError:
-                continue
+        for child in all_pids():
+            found = state_and_parent(child)
+            if found is not None:
+                children.setdefault(found[1], []).append(child)
         found, todo = [], [pid]
         while todo:
             for child in children.get(todo.pop(), ()):

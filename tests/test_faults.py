@@ -21,8 +21,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Writer
 
 from data_files import CALIBRATIONS, DEMO_CLIP, LOSSLESS_ESTIMATOR
-from ros_peer import InTestNode
-from ego_msgs_py import topics
+from ego_msgs_py import convert, topics
 from egomocap.bags import (BAG_VERSION, STORAGES, Bag, _typestore, make_bag, message_class, read_messages,
                            received_times)
 from egomocap.demo import live_results, live_run
@@ -58,12 +57,19 @@ def stamp_ns(msg):
     return msg.header.stamp.sec * SECOND_NS + msg.header.stamp.nanosec
 
 
-def diagnostics_totals(recording):
-    """The optimiser's last /diagnostics figures, by key."""
+def diagnostics_totals(recording, status=topics.OPTIMIZER_STATUS):
+    """A node's last /diagnostics figures in the recording, by key (the optimiser's by default)."""
     last = None
     for _, msg in read_messages(recording, topics.DIAGNOSTICS):
-        last = msg
-    return {kv.key: float(kv.value) for kv in last.status[0].values}
+        last = convert.diagnostics_figures(msg).get(status, last)
+    assert last is not None, f"no /diagnostics of {status!r} recorded"
+    return last
+
+
+def estimator_counts(recording):
+    """The estimator node's last totals: (skipped, unusable)."""
+    totals = diagnostics_totals(recording, topics.ESTIMATOR_STATUS)
+    return int(totals["frames_skipped"]), int(totals["frames_unusable"])
 
 
 def test_odometry_silent_for_5_s_then_back(bag, tmp_path):
@@ -76,7 +82,7 @@ def test_odometry_silent_for_5_s_then_back(bag, tmp_path):
         return log_time, msg
 
     faulty = rewrite(bag, tmp_path / "silent", drop_odometry)
-    run = live_run(faulty, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), settle_s=2.5,
+    run = live_run(faulty, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ),
                    progress=lambda line: None, estimator_parameters=LOSSLESS_ESTIMATOR)
     live = live_results(faulty, run.recording)
     assert sorted(live.stamps_out) == list(live.stamps_in)  # every frame out once, none lost
@@ -109,7 +115,7 @@ def test_stamps_that_jump_back_start_a_new_stream_and_lose_nothing(bag, tmp_path
         return log_time, msg
 
     faulty = rewrite(bag, tmp_path / "jump", reset_clock)
-    run = live_run(faulty, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), settle_s=2.5,
+    run = live_run(faulty, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ),
                    progress=lambda line: None, estimator_parameters=LOSSLESS_ESTIMATOR)
     out = [stamp_ns(m) for _, m in read_messages(run.recording, topics.GLOBAL_POSE)]
     played = [stamp_ns(m) for _, m in read_messages(faulty, topics.IMAGE_COMPRESSED)]
@@ -147,12 +153,12 @@ def test_a_bag_with_a_corrupt_chunk_is_played_around_and_the_graph_goes_on(bag, 
     middle = chunks[len(chunks) // 2]
     data[middle + 4096:middle + 4096 + 65536] = random.Random(0).randbytes(65536)  # the same damage each run
     storage.write_bytes(bytes(data))
-    run = live_run([corrupt, bag], tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), settle_s=2.5,
-                   progress=lambda line: None)
+    run = live_run([corrupt, bag], tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ),
+                   progress=lambda line: None, estimator_parameters=LOSSLESS_ESTIMATOR)
     (corrupt_status, corrupt_output), (good_status, _) = run.plays
     assert corrupt_status in (0, 1) and "Traceback" not in corrupt_output, corrupt_output
     assert good_status == 0
-    skipped, unusable = estimator_counts((tmp_path / "logs" / "ego_pose_estimator.log").read_text())
+    skipped, unusable = estimator_counts(run.recording)
     out = [stamp_ns(m) for _, m in read_messages(run.recording, topics.GLOBAL_POSE)]
     good = [stamp_ns(m) for _, m in read_messages(bag, topics.IMAGE_COMPRESSED)]
     assert out[-FRAMES:] == good, "the good bag after the corrupt one lost frames"
@@ -164,18 +170,12 @@ def test_a_bag_with_a_corrupt_chunk_is_played_around_and_the_graph_goes_on(bag, 
         assert "Traceback" not in (tmp_path / "logs" / f"{log}.log").read_text()
 
 
-def estimator_counts(log):
-    """The estimator node's last running counts: (skipped, unusable)."""
-    counts = re.findall(r"(\d+) and (\d+) in all", log)
-    return tuple(map(int, counts[-1])) if counts else (0, 0)
-
-
 def test_images_at_twice_the_rate_for_10_s_are_bounded_and_counted(bag, tmp_path):
-    run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), rate=2.0, settle_s=2.5,
+    run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), rate=2.0,
                    progress=lambda line: None)
     played = len(list(read_messages(bag, topics.IMAGE_COMPRESSED)))
     out = len(list(read_messages(run.recording, topics.GLOBAL_POSE)))
-    skipped, _ = estimator_counts((tmp_path / "logs" / "ego_pose_estimator.log").read_text())
+    skipped, _ = estimator_counts(run.recording)
     totals = diagnostics_totals(run.recording)
     lost = totals["unmatched_halves"] + totals["out_of_order_frames"]
     assert out + skipped + lost == played, (out, skipped, lost, played)  # every frame accounted for
@@ -183,35 +183,32 @@ def test_images_at_twice_the_rate_for_10_s_are_bounded_and_counted(bag, tmp_path
 
 
 def test_the_optimiser_killed_and_restarted_resumes_its_output(bag, tmp_path):
+    """Played at half speed, so that a restart slowed by a busy machine still leaves frames after it."""
     killed = {}
 
-    def kill_and_restart_optimizer(graph, player, played):
-        from geometry_msgs.msg import PoseArray
-
-        listener = InTestNode("fault_listener")  # wait for output to flow, then kill mid-stream
-        received = []
-        listener.node.create_subscription(PoseArray, topics.GLOBAL_POSE, received.append, topics.qos(topics.POSE_DEPTH))
-        try:
-            assert listener.spin_until(lambda: len(received) >= 75, timeout=60), "no output before the kill"
-        finally:
-            listener.close()
+    def kill_and_restart_optimizer(graph, player, played, probe):
+        assert probe.wait_until(lambda: probe.count(topics.GLOBAL_POSE) >= 50, 60), "no output before the kill"
         node = graph.nodes["ego_global_optimizer"]
         killed["at"] = time.monotonic_ns()
         os.killpg(node.proc.pid, signal.SIGKILL)
         node.proc.wait()
         graph.restart("ego_global_optimizer")
-        killed["back"] = time.monotonic_ns()
+        killed["back"], killed["back_wall"] = time.monotonic_ns(), time.time_ns()
 
-    run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), settle_s=2.5,
-                   progress=lambda line: None, during_play=kill_and_restart_optimizer)
+    run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), rate=0.5,
+                   progress=lambda line: None, during_play=kill_and_restart_optimizer,
+                   estimator_parameters=LOSSLESS_ESTIMATOR)
     assert run.restarts == 1 and run.plays[0][0] == 0
     out = np.array(sorted(stamp_ns(m) for _, m in read_messages(run.recording, topics.GLOBAL_POSE)))
     assert len(set(out.tolist())) == len(out)  # nothing twice
     gap = np.diff(out)
     assert gap.max() > SECOND_NS, "no gap: was the optimiser killed?"
     resumed = out[np.argmax(gap) + 1]
-    assert len(out[out >= resumed]) > 60, "too little output after the restart"
     images = received_times(run.recording, topics.IMAGE_COMPRESSED)
     poses = received_times(run.recording, topics.GLOBAL_POSE)
+    # Once the restarted node has had time to discover the estimator (3 s), no frame is lost.
+    after = sorted(s for s, t in images.items() if t >= killed["back_wall"] + 3 * SECOND_NS)
+    assert len(after) >= 25, f"only {len(after)} frames played after the restart"
+    assert set(after) <= set(out.tolist()), f"{len(set(after) - set(out.tolist()))} frames lost after the restart"
     print(f"optimiser down {(killed['back'] - killed['at']) / 1e9:.1f} s; first pose after it "
           f"{(poses[resumed] - images[resumed]) / 1e9:.2f} s after its frame; {FRAMES - len(out)} frames lost")

@@ -14,6 +14,7 @@ import pytest
 from egomocap.graph import PARAMS_FILES, node_command, parse_overrides
 
 from data_files import CALIBRATIONS, REPO
+from proc_table import running
 from test_nodes import node_names_on_the_graph
 
 EGOMOCAP = Path(sys.executable).parent / "egomocap"
@@ -36,15 +37,7 @@ def test_launch_starts_both_nodes_and_stops_them_on_ctrl_c(processes, tmp_path):
 
 def alive(pids):
     """Those of ``pids`` still running (zombies count as gone)."""
-    running = []
-    for pid in pids:
-        try:
-            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if state != "Z":
-            running.append(pid)
-    return running
+    return [pid for pid in pids if running(pid)]
 
 
 @pytest.mark.parametrize("signum", [signal.SIGHUP, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)

@@ -14,7 +14,8 @@ import time
 import numpy as np
 import pytest
 
-from egomocap.bags import make_bag
+from ego_msgs_py import topics
+from egomocap.bags import make_bag, received_times
 from egomocap.demo import METRIC_KEYS, latency_figures, live_results, live_run
 
 from data_files import CALIBRATIONS, DEMO_CLIP, LOSSLESS_ESTIMATOR
@@ -67,14 +68,18 @@ def truncated_copy(bag, folder, fraction=0.6):
 
 def test_a_truncated_bag_and_a_restarted_estimator_node_leave_the_graph_running(bag, tmp_path):
     truncated = truncated_copy(bag, tmp_path, fraction=0.3)
+    restarted = {}
 
-    def restart_estimator_mid_stream(graph, player, played):
+    def restart_estimator_mid_stream(graph, player, played, probe):
         if played == bag:
-            time.sleep(5.0)
+            probe.take(topics.GLOBAL_POSE)  # the truncated bag's stamps are the same as the first ones here
+            assert probe.wait_until(lambda: probe.count(topics.GLOBAL_POSE) >= 75, 60), "no output before the restart"
             graph.restart("ego_pose_estimator")  # about 3 s down: torch, the model
+            restarted["wall_ns"] = time.time_ns()
 
-    run = live_run([truncated, bag], tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), settle_s=2.5,
-                   progress=lambda line: None, during_play=restart_estimator_mid_stream)
+    run = live_run([truncated, bag], tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ),
+                   progress=lambda line: None, during_play=restart_estimator_mid_stream,
+                   estimator_parameters=LOSSLESS_ESTIMATOR)
     (status, output), (good_status, _) = run.plays
     assert status == 1 and "damaged" in output and "messages" in output, output
     assert good_status == 0 and run.restarts == 1
@@ -88,6 +93,10 @@ def test_a_truncated_bag_and_a_restarted_estimator_node_leave_the_graph_running(
     assert len(set(second.tolist())) == len(second) and (np.diff(second) > 0).all()
     gap = np.diff(second) / 1e9
     assert gap.max() > 0.5, "no gap: was the estimator restarted?"
-    assert len(second[np.argmax(gap) + 1:]) > 150, "too little output after the restart"  # of ~12 s left
+    # Once the restarted node has had time to discover the player (3 s), no frame is lost.
+    images = received_times(run.recording, topics.IMAGE_COMPRESSED)
+    after = {s for s, t in images.items() if t >= restarted["wall_ns"] + 3 * 10**9} & set(live.stamps_in.tolist())
+    assert len(after) >= 100, f"only {len(after)} frames played after the restart"
+    assert after <= set(second.tolist()), f"{len(after - set(second.tolist()))} frames lost after the restart"
     for log in ("ego_pose_estimator", "ego_global_optimizer"):
         assert "Traceback" not in (tmp_path / "logs" / f"{log}.log").read_text()

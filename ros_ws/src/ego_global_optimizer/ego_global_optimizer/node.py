@@ -224,7 +224,7 @@ class GlobalOptimizerNode(Node):
     def _publish_diagnostics(self):
         warn, message, figures = self.live.report()
         status = DiagnosticStatus(level=DiagnosticStatus.WARN if warn else DiagnosticStatus.OK,
-                                  name="ego_global_optimizer: stream", hardware_id="ego_mocap", message=message,
+                                  name=topics.OPTIMIZER_STATUS, hardware_id="ego_mocap", message=message,
                                   values=[KeyValue(key=k, value=f"{v:g}") for k, v in figures.items()])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()

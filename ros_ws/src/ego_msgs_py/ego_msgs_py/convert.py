@@ -245,6 +245,20 @@ def matrix_to_odometry(transform, header=None, child_frame_id=""):
 
 # ------------------------------------------------------------------------------------- markers
 
+def diagnostics_figures(msg):
+    """A DiagnosticArray -> {status name: {key: float}}; values that are not numbers are left out."""
+    figures = {}
+    for status in msg.status:
+        numbers = {}
+        for kv in status.values:
+            try:
+                numbers[kv.key] = float(kv.value)
+            except ValueError:
+                continue
+        figures[status.name] = numbers
+    return figures
+
+
 def confidence_color(confidence, alpha=1.0):
     """Confidence in [0, 1] -> ColorRGBA from red (0) through yellow to green (1)."""
     c = float(np.clip(confidence, 0.0, 1.0)) if np.isfinite(confidence) else 0.0

@@ -15,11 +15,13 @@ class NewestQueue:
         self.capacity = capacity
         self._closed = False
         self._condition = threading.Condition()
+        self.received = 0  # every put
         self.skipped = 0
 
     def put(self, item):
         """Store ``item``; when full, drop (and count) the oldest not taken yet."""
         with self._condition:
+            self.received += 1
             if len(self._items) == self.capacity:
                 self._items.popleft()
                 self.skipped += 1
@@ -33,6 +35,10 @@ class NewestQueue:
             if not self._items or self._closed:
                 return None
             return self._items.popleft()
+
+    def __len__(self):
+        with self._condition:
+            return len(self._items)
 
     def close(self):
         """Wake and release every waiting :meth:`take` (it returns None from now on)."""

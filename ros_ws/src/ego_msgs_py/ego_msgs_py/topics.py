@@ -12,6 +12,10 @@ GLOBAL_SKELETON = "/ego/global_skeleton"
 GT_GLOBAL_POSE = "/ego/gt/global_pose"
 DIAGNOSTICS = "/diagnostics"
 
+# The DiagnosticStatus names each node publishes on DIAGNOSTICS.
+ESTIMATOR_STATUS = "ego_pose_estimator: input"
+OPTIMIZER_STATUS = "ego_global_optimizer: stream"
+
 CAMERA_FRAME = "ego_fisheye"  # x right, y down, z forward
 WORLD_FRAME = "world"
 

@@ -10,3 +10,4 @@ ego_pose_estimator:
     threads: 1                # torch threads; 1 because 2 spin on a busy machine (docs/usage.md)
     qos_depth: 5
     backlog_frames: 8         # frames waiting for the estimator at most (0.32 s at 25 fps); beyond, the oldest are skipped
+    diagnostics_period_s: 1.0 # /diagnostics: frames received, estimated, skipped, unusable and queued

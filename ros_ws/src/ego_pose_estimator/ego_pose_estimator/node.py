@@ -8,6 +8,8 @@ through a mailbox of ``backlog_frames``: a short stall of a busy machine is abso
 frames keep coming faster than the estimator runs, the newest are kept and the skipped ones are
 counted and logged. A frame that cannot be used (unknown encoding,
 wrong size for the calibration, undecodable data) is logged with the reason and the node goes on.
+``/diagnostics`` says every ``diagnostics_period_s`` how many frames came, were estimated, skipped
+or unusable, and how many wait, so that every frame is accounted for.
 """
 
 import sys
@@ -16,6 +18,7 @@ from pathlib import Path
 
 from rclpy.node import Node
 from geometry_msgs.msg import PoseArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import CompressedImage, Image
 
 from ego_msgs_py import convert, topics
@@ -33,6 +36,7 @@ DEFAULT_PARAMETERS = {
     "threads": 1,
     "qos_depth": topics.IMAGE_DEPTH,
     "backlog_frames": 8,
+    "diagnostics_period_s": 1.0,
 }
 SKIP_REPORT_S = 5.0
 
@@ -47,6 +51,8 @@ def check_parameters(values):
     for name in ("threads", "qos_depth", "backlog_frames"):
         if values[name] < 1:
             raise ParameterError(f"parameter '{name}' must be at least 1, got {values[name]}")
+    if not values["diagnostics_period_s"] > 0:
+        raise ParameterError(f"parameter 'diagnostics_period_s' must be positive, got {values['diagnostics_period_s']}")
     if not values["calibration"]:
         raise ParameterError("parameter 'calibration' is required: the OCamCalib JSON file of the fisheye camera")
     if not Path(values["calibration"]).is_file():
@@ -88,16 +94,22 @@ class PoseEstimatorNode(Node):
         self.log = ThrottledLog(self.get_logger())
         self.create_subscription(kind, self.topic, self.mailbox.put, topics.qos(p["qos_depth"], p["reliable_input"]))
         self.processed, self.rejected, self._reported = 0, 0, (0, 0)
+        self.busy = False  # a frame taken from the mailbox and not yet published or rejected
         self.create_timer(SKIP_REPORT_S, self._report_skipped)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.qos(10))
+        self._diagnosed = (0, 0)
+        self.create_timer(p["diagnostics_period_s"], self._publish_diagnostics)
         self.worker = threading.Thread(target=self._work, name="estimator", daemon=True)
         self.worker.start()
         self.get_logger().info(f"estimating {p['input_type']} images from {self.topic} with model {p['model']}")
 
     def _work(self):
         while True:
+            self.busy = False
             msg = self.mailbox.take()
             if msg is None:
                 return
+            self.busy = True
             try:
                 out = self.estimator.estimate(image_to_rgb(msg))
             except ValueError as err:  # MessageError and the estimator's image checks
@@ -113,6 +125,22 @@ class PoseEstimatorNode(Node):
                     return  # Ctrl-C shut rclpy down while this frame was estimated
                 raise
             self.processed += 1
+
+    def _publish_diagnostics(self):
+        """Totals since the node started: received = estimated + skipped + unusable + queued."""
+        skipped, rejected = self.mailbox.skipped, self.rejected
+        queued = len(self.mailbox) + int(self.busy)
+        figures = {"frames_received": self.mailbox.received, "frames_estimated": self.processed,
+                   "frames_skipped": skipped, "frames_unusable": rejected, "frames_queued": queued}
+        lost = (skipped, rejected) != self._diagnosed
+        self._diagnosed = (skipped, rejected)
+        status = DiagnosticStatus(level=DiagnosticStatus.WARN if lost else DiagnosticStatus.OK,
+                                  name=topics.ESTIMATOR_STATUS, hardware_id="ego_mocap",
+                                  message="frames skipped or unusable" if lost else "ok",
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in figures.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(msg)
 
     def _report_skipped(self):
         """Every SKIP_REPORT_S: what was skipped since the last report (the per-frame errors are throttled)."""

@@ -1,0 +1,54 @@
+"""The suite beside a CPU hog (`make test-under-load`): busy-loop processes that this script
+starts and ends, then `make test` several times in a row; each run's time and pytest summary.
+
+    python tests/under_load.py [--hogs 2] [--runs 2] [--log-dir under_load_logs]
+
+Exit status 0 only when every run passed. The busy loops die with this script whatever ends it
+(a parent-death signal, as the graph's nodes have).
+"""
+
+import argparse
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ego_msgs_py.lifetime import child_environment
+
+REPO = Path(__file__).resolve().parent.parent
+BUSY_LOOP = "from ego_msgs_py.lifetime import die_with_parent\ndie_with_parent()\nwhile True:\n    pass\n"
+SUMMARY = re.compile(r"^=*\s*(.*\b(?:passed|failed|error)\b.* in [\d.]+s.*?)\s*=*$", re.MULTILINE)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--hogs", type=int, default=2, help="busy-loop processes beside the suite (default 2)")
+    parser.add_argument("--runs", type=int, default=2, help="`make test` runs in a row (default 2)")
+    parser.add_argument("--log-dir", default=str(REPO / "under_load_logs"), help="each run's full output")
+    args = parser.parse_args(argv)
+    logs = Path(args.log_dir)
+    logs.mkdir(parents=True, exist_ok=True)
+    hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP], env=child_environment()) for _ in range(args.hogs)]
+    results = []
+    try:
+        for run in range(1, args.runs + 1):
+            log = logs / f"run{run}.log"
+            began = time.monotonic()
+            with open(log, "w") as out:
+                status = subprocess.run(["make", "-C", str(REPO), "test"], stdout=out, stderr=subprocess.STDOUT,
+                                        env=child_environment()).returncode
+            seconds = time.monotonic() - began
+            found = SUMMARY.findall(log.read_text())
+            results.append((run, status, seconds, found[-1] if found else "no pytest summary"))
+            print(f"under load ({args.hogs} busy loops): run {run}: exit {status}, {seconds:.0f} s: "
+                  f"{results[-1][3]} (log {log})", flush=True)
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+    return 0 if all(status == 0 for _, status, _, _ in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
