@@ -8,13 +8,14 @@ Exit status 0 only when every run passed. The busy loops die with this script wh
 """
 
 import argparse
+import os
 import re
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from ego_msgs_py.lifetime import child_environment
+from ego_msgs_py.lifetime import PARENT_PID_VARIABLE, child_environment
 
 REPO = Path(__file__).resolve().parent.parent
 BUSY_LOOP = "from ego_msgs_py.lifetime import die_with_parent\ndie_with_parent()\nwhile True:\n    pass\n"
@@ -35,9 +36,12 @@ def main(argv=None):
         for run in range(1, args.runs + 1):
             log = logs / f"run{run}.log"
             began = time.monotonic()
+            # Not a child_environment: make and pytest do not take part, and every process the
+            # suite starts would see a parent other than this one and stop at once.
+            env = {k: v for k, v in os.environ.items() if k != PARENT_PID_VARIABLE}
             with open(log, "w") as out:
                 status = subprocess.run(["make", "-C", str(REPO), "test"], stdout=out, stderr=subprocess.STDOUT,
-                                        env=child_environment()).returncode
+                                        env=env).returncode
             seconds = time.monotonic() - began
             found = SUMMARY.findall(log.read_text())
             results.append((run, status, seconds, found[-1] if found else "no pytest summary"))
