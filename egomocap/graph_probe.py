@@ -16,8 +16,8 @@ import time
 from ego_msgs_py import topics
 
 # What the optimiser's totals are; its other figures (rates, times) change from report to report.
-OPTIMIZER_TOTALS = ("frames_in", "frames_out", "frames_pending", "unmatched_halves", "out_of_order_frames",
-                    "refused_inputs")
+OPTIMIZER_TOTALS = ("frames_in", "frames_out", "frames_pending", "halves_waiting", "unmatched_halves",
+                    "out_of_order_frames", "refused_inputs")
 
 
 def header_stamp_ns(cdr):
@@ -116,7 +116,7 @@ class GraphProbe:
         """Whether both nodes have finished what came before ``since`` (monotonic s), from their
         reports received after it: the estimator's last two reports equal, with no frame queued,
         and after the first of them two of the optimiser's, equal in their totals, with no frame
-        pending. The estimator's last outputs were sent before its first idle report, so the
+        pending and no half-frame waiting for its partner. The estimator's last outputs were sent before its first idle report, so the
         optimiser had them a report period before its second."""
         with self._lock:
             reports = [(t, name, figures) for t, name, figures in self._reports if t >= since]
@@ -126,8 +126,9 @@ class GraphProbe:
         idle_since = estimator[-2][0]
         optimizer = [[f.get(key) for key in OPTIMIZER_TOTALS] for t, name, f in reports
                      if name == topics.OPTIMIZER_STATUS and t > idle_since]
-        pending = OPTIMIZER_TOTALS.index("frames_pending")
-        return len(optimizer) >= 2 and optimizer[-1] == optimizer[-2] and optimizer[-1][pending] == 0
+        waiting = [OPTIMIZER_TOTALS.index(key) for key in ("frames_pending", "halves_waiting")]
+        return (len(optimizer) >= 2 and optimizer[-1] == optimizer[-2]
+                and not any(optimizer[-1][i] for i in waiting))
 
     def wait_until_settled(self, since, timeout):
         """Wait until :meth:`settled`; False at the timeout (a node down, say)."""

@@ -92,16 +92,22 @@ def test_odometry_silent_for_5_s_then_back(bag, tmp_path):
     assert totals["frames_without_odometry"] >= 5 * 25 - 10
     images = received_times(run.recording, topics.IMAGE_COMPRESSED)
     poses = received_times(run.recording, topics.GLOBAL_POSE)
+    latency = {s: (poses[s] - images[s]) / 1e9 for s in images}
     back = min(s for s in images if s >= silent[1])  # the first frame with odometry again
-    recovery_s = (poses[back] - images[back]) / 1e9
-    print(f"odometry back: its frame's pose {recovery_s:.2f} s after the frame")
-    assert recovery_s < 5.0
+    # Its delay beyond that of the next second's frames: what the fault adds, not the backlog of
+    # an estimator that a busy machine slows below 25 fps.
+    steady = np.median([latency[s] for s in images if back < s <= back + SECOND_NS])
+    extra_s = latency[back] - steady
+    print(f"odometry back: its frame's pose {latency[back]:.2f} s after the frame, {extra_s:+.2f} s against "
+          f"the next second's frames")
+    assert extra_s < 1.0
     error = np.linalg.norm(world - live.gt, axis=-1).mean(axis=-1)  # m, no alignment
     stamps = np.array(live.stamps_in)
     spans = {"before": stamps < silent[0], "silent": (stamps >= silent[0]) & (stamps < silent[1]),
              "after": stamps >= silent[1]}
-    print("odometry silent: median joint error " + ", ".join(f"{name} {1000 * np.median(error[mask]):.0f} mm"
-                                                             for name, mask in spans.items()))
+    median_mm = {name: 1000 * np.median(error[mask]) for name, mask in spans.items()}
+    print("odometry silent: median joint error " + ", ".join(f"{name} {mm:.0f} mm" for name, mm in median_mm.items()))
+    assert median_mm["after"] < median_mm["silent"], "the pose was not tracked again once odometry came back"
 
 
 def test_stamps_that_jump_back_start_a_new_stream_and_lose_nothing(bag, tmp_path):
@@ -163,7 +169,10 @@ def test_a_bag_with_a_corrupt_chunk_is_played_around_and_the_graph_goes_on(bag, 
     good = [stamp_ns(m) for _, m in read_messages(bag, topics.IMAGE_COMPRESSED)]
     assert out[-FRAMES:] == good, "the good bag after the corrupt one lost frames"
     first = len(out) - FRAMES  # frames of the corrupt bag given out
-    assert first + skipped + unusable == FRAMES, (first, skipped, unusable)  # every frame out or counted
+    received = diagnostics_totals(run.recording, topics.ESTIMATOR_STATUS)["frames_received"]
+    assert first + skipped + unusable == FRAMES, (  # every frame out or counted
+        f"{first} out, {skipped} skipped, {unusable} unusable of {FRAMES}; the estimator received {received:.0f} "
+        f"of {2 * FRAMES}")
     print(f"corrupt chunk: play status {corrupt_status}, {first} of {FRAMES} frames out, {unusable} unusable, "
           f"{skipped} skipped")
     for log in ("ego_pose_estimator", "ego_global_optimizer"):
@@ -183,32 +192,32 @@ def test_images_at_twice_the_rate_for_10_s_are_bounded_and_counted(bag, tmp_path
 
 
 def test_the_optimiser_killed_and_restarted_resumes_its_output(bag, tmp_path):
-    """Played at half speed, so that a restart slowed by a busy machine still leaves frames after it."""
     killed = {}
 
     def kill_and_restart_optimizer(graph, player, played, probe):
+        if killed:
+            return  # the second play: the restarted node must take it whole
         assert probe.wait_until(lambda: probe.count(topics.GLOBAL_POSE) >= 50, 60), "no output before the kill"
         node = graph.nodes["ego_global_optimizer"]
         killed["at"] = time.monotonic_ns()
         os.killpg(node.proc.pid, signal.SIGKILL)
         node.proc.wait()
         graph.restart("ego_global_optimizer")
-        killed["back"], killed["back_wall"] = time.monotonic_ns(), time.time_ns()
+        killed["back"] = time.monotonic_ns()
 
-    run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), rate=0.5,
+    run = live_run([bag, bag], tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ),
                    progress=lambda line: None, during_play=kill_and_restart_optimizer,
                    estimator_parameters=LOSSLESS_ESTIMATOR)
-    assert run.restarts == 1 and run.plays[0][0] == 0
-    out = np.array(sorted(stamp_ns(m) for _, m in read_messages(run.recording, topics.GLOBAL_POSE)))
-    assert len(set(out.tolist())) == len(out)  # nothing twice
-    gap = np.diff(out)
+    assert run.restarts == 1 and [status for status, _ in run.plays] == [0, 0]
+    stamps = [stamp_ns(m) for _, m in read_messages(run.recording, topics.GLOBAL_POSE)]
+    played = [stamp_ns(m) for _, m in read_messages(bag, topics.IMAGE_COMPRESSED)]
+    assert stamps[-FRAMES:] == played, "the play after the restart did not come through whole"
+    first = np.array(stamps[:-FRAMES])  # the play during which the optimiser was killed
+    assert len(set(first.tolist())) == len(first) and (np.diff(first) > 0).all()  # nothing twice, in order
+    gap = np.diff(first)
     assert gap.max() > SECOND_NS, "no gap: was the optimiser killed?"
-    resumed = out[np.argmax(gap) + 1]
+    resumed = first[np.argmax(gap) + 1]
     images = received_times(run.recording, topics.IMAGE_COMPRESSED)
     poses = received_times(run.recording, topics.GLOBAL_POSE)
-    # Once the restarted node has had time to discover the estimator (3 s), no frame is lost.
-    after = sorted(s for s, t in images.items() if t >= killed["back_wall"] + 3 * SECOND_NS)
-    assert len(after) >= 25, f"only {len(after)} frames played after the restart"
-    assert set(after) <= set(out.tolist()), f"{len(set(after) - set(out.tolist()))} frames lost after the restart"
     print(f"optimiser down {(killed['back'] - killed['at']) / 1e9:.1f} s; first pose after it "
-          f"{(poses[resumed] - images[resumed]) / 1e9:.2f} s after its frame; {FRAMES - len(out)} frames lost")
+          f"{(poses[resumed] - images[resumed]) / 1e9:.2f} s after its frame; {FRAMES - len(first)} frames lost")

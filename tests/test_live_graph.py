@@ -9,13 +9,12 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 
 from ego_msgs_py import topics
-from egomocap.bags import make_bag, received_times
+from egomocap.bags import make_bag
 from egomocap.demo import METRIC_KEYS, latency_figures, live_results, live_run
 
 from data_files import CALIBRATIONS, DEMO_CLIP, LOSSLESS_ESTIMATOR
@@ -67,36 +66,35 @@ def truncated_copy(bag, folder, fraction=0.6):
 
 
 def test_a_truncated_bag_and_a_restarted_estimator_node_leave_the_graph_running(bag, tmp_path):
+    """The truncated bag, then the good one with the estimator restarted mid-stream, then the
+    truncated one again, which the restarted node must take whole."""
     truncated = truncated_copy(bag, tmp_path, fraction=0.3)
-    restarted = {}
 
     def restart_estimator_mid_stream(graph, player, played, probe):
         if played == bag:
             probe.take(topics.GLOBAL_POSE)  # the truncated bag's stamps are the same as the first ones here
             assert probe.wait_until(lambda: probe.count(topics.GLOBAL_POSE) >= 75, 60), "no output before the restart"
             graph.restart("ego_pose_estimator")  # about 3 s down: torch, the model
-            restarted["wall_ns"] = time.time_ns()
 
-    run = live_run([truncated, bag], tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ),
+    run = live_run([truncated, bag, truncated], tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ),
                    progress=lambda line: None, during_play=restart_estimator_mid_stream,
                    estimator_parameters=LOSSLESS_ESTIMATOR)
-    (status, output), (good_status, _) = run.plays
-    assert status == 1 and "damaged" in output and "messages" in output, output
-    assert good_status == 0 and run.restarts == 1
+    statuses = [status for status, _ in run.plays]
+    output = run.plays[0][1]
+    assert statuses == [1, 0, 1] and "damaged" in output and "messages" in output, output
+    assert run.restarts == 1
     live = live_results(bag, run.recording)
     stamps = np.array(live.stamps_out)
-    first_play = int(np.argmax(np.diff(stamps) < 0)) + 1  # the second bag starts the stamps over
-    assert 0 < first_play < FRAMES * 0.4, "the truncated bag's prefix should have come through"
-    second = stamps[first_play:]
+    starts = [0, *(np.flatnonzero(np.diff(stamps) < 0) + 1), len(stamps)]  # each play starts the stamps over
+    assert len(starts) == 4, f"expected the output of three plays, got {len(starts) - 1}"
+    prefix, second, again = (stamps[a:b] for a, b in zip(starts, starts[1:]))
+    assert 0 < len(prefix) < FRAMES * 0.4, "the truncated bag's prefix should have come through"
     # Frames played while the estimator was down are gone; every frame the optimiser got came
     # out once, in order, and the output resumed after the restart.
     assert len(set(second.tolist())) == len(second) and (np.diff(second) > 0).all()
     gap = np.diff(second) / 1e9
     assert gap.max() > 0.5, "no gap: was the estimator restarted?"
-    # Once the restarted node has had time to discover the player (3 s), no frame is lost.
-    images = received_times(run.recording, topics.IMAGE_COMPRESSED)
-    after = {s for s, t in images.items() if t >= restarted["wall_ns"] + 3 * 10**9} & set(live.stamps_in.tolist())
-    assert len(after) >= 100, f"only {len(after)} frames played after the restart"
-    assert after <= set(second.tolist()), f"{len(after - set(second.tolist()))} frames lost after the restart"
+    assert second[-1] == live.stamps_in[-1], "the output did not resume to the bag's last frame after the restart"
+    assert again.tolist() == prefix.tolist(), "the restarted estimator lost frames of the next play"
     for log in ("ego_pose_estimator", "ego_global_optimizer"):
         assert "Traceback" not in (tmp_path / "logs" / f"{log}.log").read_text()

@@ -172,6 +172,11 @@ def test_unmatched_halves_are_counted(camera, priors, walk):
     for i in range(60):  # heatmaps whose local poses never come
         live.add_heatmaps(T0 + i / FPS, walk["heatmaps"][0])
     assert live.counts["unmatched"] == 10 and live.pending() == 0
+    assert live.report()[2]["halves_waiting"] == 50
+    clock.now += live.settings.idle_flush_s + 0.1  # their partners were lost: counted, not kept
+    live.process()
+    figures = live.report()[2]
+    assert figures["unmatched_halves"] == 60 and figures["halves_waiting"] == 0
 
 
 def test_settings_are_checked():

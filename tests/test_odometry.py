@@ -61,6 +61,17 @@ def test_old_samples_are_dropped_after_keep_s():
     assert len(odometry) == 11 and odometry.pose_at(0.5).status == "missing"
 
 
+def test_pairer_counts_a_half_whose_partner_never_comes_once_it_has_waited_too_long():
+    pairer = FramePairer()
+    pairer.add(1.0, "heatmaps", "h1", now=10.0)
+    pairer.add(2.0, "local_pose", "p2", now=10.5)
+    pairer.expire(now=11.2, max_wait=1.0)  # only the first has waited over 1 s
+    assert pairer.unmatched == 1 and len(pairer) == 1
+    assert pairer.add(2.0, "heatmaps", "h2", now=11.3) == (2.0, "h2", "p2")
+    pairer.expire(now=20.0, max_wait=1.0)
+    assert pairer.unmatched == 1 and len(pairer) == 0
+
+
 def test_pairer_matches_by_stamp_in_any_order_and_counts_the_unmatched():
     pairer = FramePairer(max_pending=3)
     assert pairer.add(1.0, "heatmaps", "h1") is None

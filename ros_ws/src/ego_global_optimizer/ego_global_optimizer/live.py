@@ -5,7 +5,7 @@ their topics; optimised frames out, each exactly once and in order.
 :class:`~ego_global_optimizer.optimizer.SequenceOptimizer`:
 
 - the heatmaps and local pose of one image come as two messages: :class:`FramePairer` pairs them
-  by stamp (halves that never find their partner are counted as unmatched);
+  by stamp (halves that find no partner within ``idle_flush_s`` are counted as unmatched);
 - each paired frame then waits, at most ``pose_wait_s`` (wall time), for the camera pose at its
   stamp from :class:`OdometryBuffer` (tracked or interpolated); a frame that gets none goes on
   without one and the optimiser fills it (held or interpolated), so no frame is dropped for want
@@ -128,7 +128,8 @@ class LiveOptimizer:
                              + ("" if value.shape != expected else " with non-finite values"))
         with self._lock:
             self.counts[kind] += 1
-            paired = self._pairer.add(stamp, kind, (value, source))
+            now = self.clock()
+            paired = self._pairer.add(stamp, kind, (value, source), now)
             self.counts["unmatched"] = self._pairer.unmatched
             if paired is None:
                 return
@@ -138,7 +139,6 @@ class LiveOptimizer:
                     self.counts["out_of_order"] += 1
                     return
                 self._queue.append(_NEW_STREAM)
-            now = self.clock()
             self._queue.append(_Waiting(stamp, heatmaps, local_pose, source, now))
             self._last_paired, self._last_arrival = stamp, now
             self.counts["frames_in"] += 1
@@ -195,6 +195,9 @@ class LiveOptimizer:
                 self.segment_ms.append(1000.0 * (time.perf_counter() - began))
                 self.counts["segments"] += 1
             results += self._given(done)
+        with self._lock:  # a half still alone after idle_flush_s has lost its partner
+            self._pairer.expire(self.clock(), self.settings.idle_flush_s)
+            self.counts["unmatched"] = self._pairer.unmatched
         if self._pushed > self._given_out and self._idle():
             results += self._flush()
         return results
@@ -257,6 +260,7 @@ class LiveOptimizer:
         with self._lock:
             counts = Counter(self.counts)
             pending = self._pending_locked()
+            halves = len(self._pairer)
         last_time, last = self._last_report
         self._last_report = (now, counts)
         elapsed = now - last_time if last_time is not None else None
@@ -275,7 +279,8 @@ class LiveOptimizer:
             "frames_out_hz": rate("frames_out"),
             "segment_ms_p50": percentile(self.segment_ms, 50), "segment_ms_max": percentile(self.segment_ms, 100),
             "frame_wait_ms_p50": percentile(self.wait_ms, 50), "frame_wait_ms_p95": percentile(self.wait_ms, 95),
-            "frames_pending": pending, "frames_in": counts["frames_in"], "frames_out": counts["frames_out"],
+            "frames_pending": pending, "halves_waiting": halves, "frames_in": counts["frames_in"],
+            "frames_out": counts["frames_out"],
             "unmatched_halves": counts["unmatched"], "out_of_order_frames": counts["out_of_order"],
             "refused_inputs": counts["heatmaps_refused"] + counts["local_pose_refused"],
             "odometry_samples": counts["odometry"], "odometry_refused": counts["odometry_refused"],

@@ -80,23 +80,38 @@ class OdometryBuffer:
 class FramePairer:
     """Heatmaps and local poses of the same image arrive as separate messages: each ``add`` returns
     ``(stamp, heatmaps, local_pose)`` once both halves of a stamp are in. At most ``max_pending``
-    half-frames wait; older ones are dropped and counted in ``unmatched``."""
+    half-frames wait; older ones are dropped and counted in ``unmatched``, as are those that
+    :meth:`expire` finds waiting too long (the estimator sends both halves of a frame together,
+    so a half whose partner was lost on the way would otherwise wait uncounted for ever)."""
 
     def __init__(self, max_pending=50):
         self.max_pending = max_pending
         self._pending = OrderedDict()  # stamp -> {"heatmaps": ..., "local_pose": ...}
+        self._arrived = {}             # stamp -> clock time its first half came
         self.unmatched = 0
 
-    def add(self, stamp, kind, value):
+    def __len__(self):
+        """Halves waiting for their partner."""
+        return len(self._pending)
+
+    def add(self, stamp, kind, value, now=0.0):
         if kind not in ("heatmaps", "local_pose"):
             raise ValueError(f"kind must be heatmaps or local_pose, got {kind!r}")
         key = round(float(stamp), 9)
         halves = self._pending.setdefault(key, {})
+        self._arrived.setdefault(key, now)
         halves[kind] = value
         if len(halves) == 2:
-            del self._pending[key]
+            del self._pending[key], self._arrived[key]
             return key, halves["heatmaps"], halves["local_pose"]
         while len(self._pending) > self.max_pending:
-            self._pending.popitem(last=False)
+            del self._arrived[self._pending.popitem(last=False)[0]]
             self.unmatched += 1
         return None
+
+    def expire(self, now, max_wait):
+        """Drop, and count as unmatched, the halves that have waited longer than ``max_wait``."""
+        stale = [key for key, arrived in self._arrived.items() if now - arrived > max_wait]
+        for key in stale:
+            del self._pending[key], self._arrived[key]
+        self.unmatched += len(stale)

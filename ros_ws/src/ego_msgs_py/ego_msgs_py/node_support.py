@@ -69,6 +69,16 @@ class ThrottledLog:
         return text + (f" ({suppressed} more like it not logged)" if suppressed else "")
 
 
+def shut_down(rclpy):
+    """``rclpy.try_shutdown()``, which races rclpy's own handling of SIGINT and SIGTERM: that may
+    shut the context down between the check and the call, and the call then raises."""
+    try:
+        rclpy.try_shutdown()
+    except Exception:
+        if rclpy.ok():
+            raise
+
+
 def run_node(node_class, args=None):
     """Start rclpy, build ``node_class()`` and spin it until Ctrl-C or an external shutdown.
 
@@ -86,17 +96,17 @@ def run_node(node_class, args=None):
         node = node_class()
     except ParameterError as err:
         print(f"{node_class.__name__}: error: {err}", file=sys.stderr)
-        rclpy.try_shutdown()
+        shut_down(rclpy)
         return 2
     except KeyboardInterrupt:  # Ctrl-C while the node was starting (loading a model, say)
-        rclpy.try_shutdown()
+        shut_down(rclpy)
         return 0
     except Exception:
         # SIGTERM while starting shuts the context down, and whatever rcl call came next fails:
         # a clean stop, not an error.
         if rclpy.ok():
             raise
-        rclpy.try_shutdown()
+        shut_down(rclpy)
         return 0
     try:
         rclpy.spin(node)
@@ -104,5 +114,5 @@ def run_node(node_class, args=None):
         pass
     finally:
         node.destroy_node()
-        rclpy.try_shutdown()
+        shut_down(rclpy)
     return 0
