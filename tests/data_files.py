@@ -25,9 +25,8 @@ DEMO_CLIP = SUBJECT_02 / "02_10.amc"
 
 needs_full_data = pytest.mark.full_data
 # An estimator that never skips a frame: for tests of what the graph computes, which must not
-# depend on whether a busy machine keeps up at 25 fps (`egomocap bench` measures that). The
-# subscription's history too: a reader starved for 0.2 s by a busy machine would drop images from
-# the default 5 before its callback could put them in the backlog.
+# depend on whether a busy machine keeps up at 25 fps (`egomocap bench` measures that). Its
+# reader history is longer than the default second too, for a machine slower still.
 LOSSLESS_ESTIMATOR = {"backlog_frames": 100_000, "qos_depth": 250}
 
 

@@ -187,7 +187,10 @@ def test_images_at_twice_the_rate_for_10_s_are_bounded_and_counted(bag, tmp_path
     skipped, _ = estimator_counts(run.recording)
     totals = diagnostics_totals(run.recording)
     lost = totals["unmatched_halves"] + totals["out_of_order_frames"]
-    assert out + skipped + lost == played, (out, skipped, lost, played)  # every frame accounted for
+    received = diagnostics_totals(run.recording, topics.ESTIMATOR_STATUS)["frames_received"]
+    assert out + skipped + lost == played, (  # every frame accounted for
+        f"{out} out, {skipped} skipped, {lost} lost and counted, of {played} played; the estimator received "
+        f"{received:.0f}")
     print(f"at 2x: {out} of {played} out, {skipped} skipped by the estimator (counted)")
 
 

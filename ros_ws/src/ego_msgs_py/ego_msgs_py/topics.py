@@ -23,6 +23,10 @@ WORLD_FRAME = "world"
 # Poses and odometry: long enough to hold more than one 10-frame segment at 25 fps plus a burst,
 # because the optimiser needs every frame of a segment and odometry on both sides of each stamp.
 IMAGE_DEPTH = 5
+# A camera input's reader history: one second at 25 fps, so that a subscription whose executor a
+# busy machine stalls does not lose frames before its callback can count them (measured: 2 of
+# 600 images lost from a history of 5 beside two busy loops).
+IMAGE_INPUT_DEPTH = 25
 POSE_DEPTH = 50
 ODOMETRY_DEPTH = 200
 MARKER_DEPTH = 5

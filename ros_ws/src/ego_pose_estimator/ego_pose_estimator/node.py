@@ -34,7 +34,7 @@ DEFAULT_PARAMETERS = {
     "reliable_input": True,
     "device": "cpu",
     "threads": 1,
-    "qos_depth": topics.IMAGE_DEPTH,
+    "qos_depth": topics.IMAGE_INPUT_DEPTH,
     "backlog_frames": 8,
     "diagnostics_period_s": 1.0,
 }
