@@ -4,12 +4,14 @@ starts and ends, then `make test` several times in a row; each run's time and py
     python tests/under_load.py [--hogs 2] [--runs 2] [--log-dir under_load_logs]
 
 Exit status 0 only when every run passed. The busy loops die with this script whatever ends it
-(a parent-death signal, as the graph's nodes have).
+(a parent-death signal, as the graph's nodes have); the suite's session goes with it on Ctrl-C
+or SIGTERM.
 """
 
 import argparse
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -23,6 +25,7 @@ SUMMARY = re.compile(r"^=*\s*(.*\b(?:passed|failed|error)\b.* in [\d.]+s.*?)\s*=
 
 
 def main(argv=None):
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # run the clean-up as on Ctrl-C
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--hogs", type=int, default=2, help="busy-loop processes beside the suite (default 2)")
     parser.add_argument("--runs", type=int, default=2, help="`make test` runs in a row (default 2)")
@@ -40,8 +43,14 @@ def main(argv=None):
             # suite starts would see a parent other than this one and stop at once.
             env = {k: v for k, v in os.environ.items() if k != PARENT_PID_VARIABLE}
             with open(log, "w") as out:
-                status = subprocess.run(["make", "-C", str(REPO), "test"], stdout=out, stderr=subprocess.STDOUT,
-                                        env=env).returncode
+                suite = subprocess.Popen(["make", "-C", str(REPO), "test"], stdout=out, stderr=subprocess.STDOUT,
+                                         env=env, start_new_session=True)
+                try:
+                    status = suite.wait()
+                finally:  # Ctrl-C or SIGTERM here: the suite's whole session goes too
+                    if suite.poll() is None:
+                        os.killpg(suite.pid, signal.SIGTERM)
+                        suite.wait()
             seconds = time.monotonic() - began
             found = SUMMARY.findall(log.read_text())
             results.append((run, status, seconds, found[-1] if found else "no pytest summary"))
