@@ -30,9 +30,17 @@ def bag(tmp_path_factory):
     return path
 
 
+# The offline eval sees every frame's camera pose and one unbroken stream. Live, beside two busy
+# loops, the lossless estimator fell more than the optimiser's 10 s of odometry behind the player,
+# and 79 of 500 frames found their samples gone (held poses: counted in /diagnostics, but no longer
+# the offline computation). Here odometry is kept for the whole bag, and a stalled stream is not
+# flushed early.
+PATIENT_OPTIMIZER = {"odometry_keep_s": 60.0, "idle_flush_s": 5.0}
+
+
 def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
     run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), progress=lambda line: None,
-                   estimator_parameters=LOSSLESS_ESTIMATOR)
+                   estimator_parameters=LOSSLESS_ESTIMATOR, optimizer_parameters=PATIENT_OPTIMIZER)
     live = live_results(bag, run.recording)
     assert len(live.stamps_in) == FRAMES
     assert sorted(live.stamps_out) == list(live.stamps_in), run.record_output  # each frame once, its own stamp

@@ -15,6 +15,7 @@ ego_global_optimizer:
     pose_tolerance_s: 0.05    # how far from a camera pose sample a frame may be interpolated
     pose_wait_s: 0.2          # how long a frame waits for odometry at its stamp before going on without
     idle_flush_s: 1.0         # no frame for this long: the stream ended, its last frames are given out
+    odometry_keep_s: 10.0     # odometry kept behind the newest sample: the most the frames may lag it
     world_frame: world
     threads: 1                # torch threads of the optimisation
     qos_depth: 50

@@ -43,9 +43,11 @@ class StreamSettings:
     pose_wait_s: float = 0.2        # how long a frame waits for odometry at its stamp
     idle_flush_s: float = 1.0       # no new frame for this long: the stream ended, flush it
     stream_jump_s: float = 1.0      # stamps going back further than this: a new stream
+    odometry_keep_s: float = 10.0   # odometry kept behind the newest sample: the most the frames may lag it
 
     def __post_init__(self):
-        for name in ("pose_tolerance_s", "pose_match_s", "pose_wait_s", "idle_flush_s", "stream_jump_s"):
+        for name in ("pose_tolerance_s", "pose_match_s", "pose_wait_s", "idle_flush_s", "stream_jump_s",
+                     "odometry_keep_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive (got {getattr(self, name)})")
         if self.pose_match_s > self.pose_tolerance_s:
@@ -77,11 +79,10 @@ _NEW_STREAM = object()  # queue marker: flush the current stream before the fram
 
 
 class LiveOptimizer:
-    def __init__(self, optimizer, settings=StreamSettings(), clock=time.monotonic, odometry_keep_s=10.0):
+    def __init__(self, optimizer, settings=StreamSettings(), clock=time.monotonic):
         self.optimizer = optimizer  # SequenceOptimizer; touched only by process()
         self.settings = settings
         self.clock = clock
-        self._odometry_keep_s = odometry_keep_s
         self._lock = threading.Lock()
         self._pairer = FramePairer()
         self._odometry = self._new_odometry()
@@ -98,7 +99,7 @@ class LiveOptimizer:
 
     def _new_odometry(self):
         s = self.settings
-        return OdometryBuffer(s.pose_tolerance_s, s.pose_match_s, self._odometry_keep_s)
+        return OdometryBuffer(s.pose_tolerance_s, s.pose_match_s, s.odometry_keep_s)
 
     def warm_up(self, local_pose):
         """Optimise one throwaway segment of a still ``local_pose`` (15, 3): torch's first-call

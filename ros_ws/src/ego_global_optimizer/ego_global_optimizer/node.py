@@ -55,6 +55,7 @@ def _default_parameters():
         "pose_tolerance_s": stream.pose_tolerance_s,
         "pose_wait_s": stream.pose_wait_s,
         "idle_flush_s": stream.idle_flush_s,
+        "odometry_keep_s": stream.odometry_keep_s,
         "world_frame": topics.WORLD_FRAME,
         "threads": 1,
         "qos_depth": topics.POSE_DEPTH,
@@ -96,7 +97,7 @@ def optimizer_config(values):
                      iterations=values["iterations"], scale_mode=values["scale_mode"],
                      local_weights=local, global_weights=world)
     stream = checked(StreamSettings, pose_tolerance_s=values["pose_tolerance_s"], pose_wait_s=values["pose_wait_s"],
-                     idle_flush_s=values["idle_flush_s"])
+                     idle_flush_s=values["idle_flush_s"], odometry_keep_s=values["odometry_keep_s"])
     return config, stream
 
 
