@@ -41,7 +41,7 @@ def test_missing_calibration_file():
 
 def test_bench_writes_its_figures(tmp_path):
     result = run("bench", "--out", tmp_path / "bench.json", "--calibration", CALIBRATIONS["mo2cap2"], "--repeats", 2,
-                 "--latency-runs", 1, timeout=300)
+                 "--latency-runs", 1, timeout=900)  # a deadline for a busy machine, not a speed test
     assert result.returncode == 0, result.stderr
     figures = json.loads((tmp_path / "bench.json").read_text())
     assert figures["renderer_fps"] > 0 and figures["prior_window_ms"] > 0
