@@ -12,9 +12,11 @@ import os
 import struct
 import threading
 import time
+from collections import deque
 
 from ego_msgs_py import topics
 
+REPORTS_KEPT = 1000  # /diagnostics reports held: minutes of both nodes at 1 s
 # What the optimiser's totals are; its other figures (rates, times) change from report to report.
 OPTIMIZER_TOTALS = ("frames_in", "frames_out", "frames_pending", "halves_waiting", "unmatched_halves",
                     "out_of_order_frames", "refused_inputs")
@@ -40,7 +42,9 @@ class GraphProbe:
         self.node = rclpy.create_node(f"{name}_{os.getpid()}", context=self.context, start_parameter_services=False)
         self._lock = threading.Lock()
         self._stamps = {}        # topic -> {stamp ns: first receive time, monotonic ns}
-        self._reports = []       # (receive time, monotonic s; status name; {key: float})
+        # (receive time, monotonic s; status name; {key: float}): a few minutes of both nodes' reports,
+        # more than any settle needs, so that a long soak does not keep them all
+        self._reports = deque(maxlen=REPORTS_KEPT)
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, topics.qos(50))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -64,11 +68,6 @@ class GraphProbe:
     def subscribe_only(self, msg_type, topic, depth):
         """A subscription that takes nothing in: a player waiting for N subscribers counts it."""
         self.node.create_subscription(msg_type, topic, lambda cdr: None, topics.qos(depth), raw=True)
-
-    def stamps(self, topic):
-        """{stamp ns: receive monotonic ns} of what came on a watched ``topic``."""
-        with self._lock:
-            return dict(self._stamps[topic])
 
     def take(self, topic):
         """What came on a watched ``topic`` since the last take, {stamp ns: receive monotonic ns}."""
