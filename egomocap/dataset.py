@@ -3,17 +3,23 @@
 Per clip, ``<clip>.npz`` holds ``local`` (T, 15, 3) camera-frame metres, ``global`` (T, 15, 3)
 world metres, ``cam_to_world`` (T, 4, 4), ``camera_from_head`` (4, 4), ``fps``, ``source``,
 ``subject``, ``rig``, ``split``; ``slam/<clip>.tum`` is the simulated SLAM trajectory of the
-camera (tracked frames only) and ``manifest.json`` lists everything with the settings used.
+camera (tracked frames only) and ``manifest.json`` lists everything with the settings used, the
+minutes of mocap per source set and per split (``summary``) and the files left out (``excluded``).
 
 World frame per clip: z up, the floor at z = 0 (the lowest toe heights of the clip, less the
 toe joint's height above the sole), and the first frame's neck above the origin.
 
-Split: by subject, so that no performer of the val or test split is seen in training. The shared
-data has few performers, so theirs are assigned here: the most varied one, CMU subject 02 (walk,
-run, jump, punch, bend over, swordplay, wash), is the test set; subject 005 (walk, ballet) and the
-Indian dance are val; subjects 01, 006, 007, the salsa couple and the AMP clips (retargeted from
-CMU subjects 01, 07, 08, 09, 49 and 55, none of them in val or test) are train. Any other subject
-goes to train, val or test by a stable hash of its id (80/10/10).
+Split: by performer, so that no performer of the val or test split is seen in training. The
+shared data has few performers, so each is assigned in :data:`FIXED_SPLITS`: the most varied one,
+CMU subject 02 (walk, run, jump, punch, bend over, swordplay, wash), is the test set; subject 005
+(walk, ballet) and the Indian dance are val; the rest are train: CMU subjects 01, 006, 007 and
+08-14, the salsa couple, the AMP clips (retargeted from CMU subjects 01, 07, 08, 09, 49 and 55,
+none of them in val or test) and the five HDM05 actors. CMU subjects are compared by number, so
+"05" of one set is "005" of another. Any other performer goes to train, val or test by a stable
+hash of its id (80/10/10).
+
+Sources: the given files and folders, by default the full data set's mocap (:data:`DEFAULT_MOCAP`).
+Files that ``rigs/sets.yaml`` excludes are left out and listed in the manifest with the reason.
 """
 
 import json
@@ -29,18 +35,40 @@ from egomocap.headcam import HeadCamera, egocentric_views
 from egomocap.metrics import align
 from egomocap.slam_sim import SlamNoise, simulate_slam, write_tum
 
-FIXED_SPLITS = {"02": "test", "005": "val", "indian": "val",
-                "01": "train", "006": "train", "007": "train", "salsa": "train", "amp": "train"}
+# By performer (see performer_of): CMU subject numbers, acRNN's groups, "amp", the HDM05 actors.
+FIXED_SPLITS = {"2": "test", "5": "val", "indian": "val",
+                "1": "train", "6": "train", "7": "train", "salsa": "train", "amp": "train",
+                "8": "train", "9": "train", "10": "train", "12": "train", "13": "train", "14": "train",
+                "bd": "train", "bk": "train", "dg": "train", "mm": "train", "tr": "train"}
 SPLITS = ("train", "val", "test")
 TOE_HEIGHT_M = 0.03  # the toe joint sits about this far above the sole
 FPS = 25.0
+# The full data set's mocap, relative to its folder, that `egomocap dataset` converts by default.
+# mocap_more/unmapped_rigs stays out on purpose: no built-in joint map fits its rig yet (BVH with
+# CMU's ASF joint names), so it would stop the build.
+DEFAULT_MOCAP = ("mocap", "mocap_more/hdm05_cuts", "mocap_more/cmu_bvh_daz")
+
+
+def performer_of(subject):
+    """The performer a clip's subject id names: CMU subject numbers without their sets' zero
+    padding ("02", "005", "08" -> "2", "5", "8"), any other id as it is."""
+    return str(int(subject)) if subject.isdigit() else subject
 
 
 def split_of(subject):
-    if subject in FIXED_SPLITS:
-        return FIXED_SPLITS[subject]
-    bucket = zlib.crc32(subject.encode()) % 10
+    performer = performer_of(subject)
+    if performer in FIXED_SPLITS:
+        return FIXED_SPLITS[performer]
+    bucket = zlib.crc32(performer.encode()) % 10
     return "test" if bucket == 0 else "val" if bucket == 1 else "train"
+
+
+def default_mocap():
+    """The folders of :data:`DEFAULT_MOCAP` in the full data set (ValueError when it is absent)."""
+    from egomocap.paths import full_data
+
+    root = full_data()
+    return [root / folder for folder in DEFAULT_MOCAP]
 
 
 def normalise_world(clip):
@@ -88,18 +116,24 @@ def egocentric_clip(path, camera=HeadCamera(), rig=None, map_file=None):
 
 def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, noise=SlamNoise(),
                   seed=0, rig=None, map_file=None, progress=print):
-    """Convert every mocap file under ``mocap_paths``; returns the manifest (also written)."""
+    """Convert every mocap file under ``mocap_paths`` but those ``rigs/sets.yaml`` excludes;
+    returns the manifest (also written)."""
     from egomocap.mocap.load import find_mocap_files
+    from egomocap.mocap.rigs import set_override
 
     out_dir = Path(out_dir)
     files = find_mocap_files(mocap_paths)
     if not files:
         raise ValueError(f"no mocap files (.bvh, .amc, AMP .npy) under {', '.join(map(str, mocap_paths))}")
+    reasons = {path: set_override(path).get("exclude") for path in files}
+    excluded = [{"source": str(path), "reason": reason} for path, reason in reasons.items() if reason]
+    for entry in excluded:
+        progress(f"excluded {entry['source']}: {entry['reason']}")
     cam = FisheyeCamera.from_file(calibration) if calibration else None
     (out_dir / "slam").mkdir(parents=True, exist_ok=True)
 
     clips = []
-    for path in files:
+    for path in (path for path in files if not reasons[path]):
         clip, local, cam_to_world = egocentric_clip(path, camera, rig, map_file)
         split = split_of(clip.subject)
         np.savez_compressed(
@@ -111,7 +145,7 @@ def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, n
         camera_error, global_error = slam_errors_mm(local, clip.joints, cam_to_world, slam)
         entry = {
             "clip": clip.name, "file": f"{clip.name}.npz", "slam": f"slam/{clip.name}.tum",
-            "source": str(path), "subject": clip.subject, "rig": clip.rig, "split": split,
+            "source": str(path), "set": clip.source_set, "subject": clip.subject, "rig": clip.rig, "split": split,
             "source_fps": clip.source_fps, "frames": clip.frames, "seconds": round(clip.duration, 3),
             "slam_tracked_fraction": round(float(slam.tracked.mean()), 4),
             "slam_camera_error_mm": round(camera_error, 2),
@@ -130,32 +164,61 @@ def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, n
         "slam_noise": asdict(noise),
         "seed": seed,
         "splits": {s: sorted(c["clip"] for c in clips if c["split"] == s) for s in SPLITS},
+        "summary": dataset_summary(clips),
+        "excluded": excluded,
         "clips": clips,
     }
     (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return manifest
 
 
+def _minutes(frames):
+    return round(frames / FPS / 60, 2)
+
+
+def _totals(clips):
+    frames = sum(clip["frames"] for clip in clips)
+    return {"clips": len(clips), "frames": frames, "minutes": _minutes(frames)}
+
+
+def dataset_summary(clips):
+    """How much mocap the dataset holds: clips, frames at 25 fps and minutes per source set (with
+    its rigs and its minutes per split), per split and in all."""
+    sources = {}
+    for set_name in sorted({clip["set"] for clip in clips}):
+        of_set = [clip for clip in clips if clip["set"] == set_name]
+        sources[set_name] = {
+            **_totals(of_set), "rigs": sorted({clip["rig"] for clip in of_set}),
+            "minutes_per_split": {split: _minutes(sum(c["frames"] for c in of_set if c["split"] == split))
+                                  for split in SPLITS}}
+    return {"sources": sources,
+            "splits": {split: _totals([clip for clip in clips if clip["split"] == split]) for split in SPLITS},
+            "all": _totals(clips)}
+
+
 def summary_table(manifest):
-    """Markdown table: clips, frames and minutes per rig (one per source set here) and per split."""
-    rows = {}
-    for clip in manifest["clips"]:
-        for key in (f"rig: {clip['rig']}", f"split: {clip['split']}", "all"):
-            count = rows.setdefault(key, [0, 0])
-            count[0] += 1
-            count[1] += clip["frames"]
-    lines = ["| clips of | clips | frames (25 fps) | minutes |", "|---|---|---|---|"]
-    order = sorted(k for k in rows if k.startswith("rig"))
-    order += [f"split: {s}" for s in SPLITS if f"split: {s}" in rows] + ["all"]
-    for key in order:
-        clips, frames = rows[key]
-        lines.append(f"| {key} | {clips} | {frames} | {frames / FPS / 60:.2f} |")
+    """Markdown tables of the manifest's summary: minutes of mocap per source set (and per split
+    within it), then clips, frames and minutes per split; the excluded files after them."""
+    summary = manifest["summary"]
+    split_columns = " | ".join(f"{split} min" for split in SPLITS)
+    lines = [f"| source | rig | clips | frames (25 fps) | minutes | {split_columns} |",
+             "|---|---|---|---|---|" + "---|" * len(SPLITS)]
+    for set_name, source in summary["sources"].items():
+        per_split = " | ".join(f"{source['minutes_per_split'][s]:.2f}" for s in SPLITS)
+        lines.append(f"| {set_name} | {', '.join(source['rigs'])} | {source['clips']} | {source['frames']} | "
+                     f"{source['minutes']:.2f} | {per_split} |")
+    lines += ["", "| split | clips | frames (25 fps) | minutes |", "|---|---|---|---|"]
+    for key, totals in [*summary["splits"].items(), ("all", summary["all"])]:
+        lines.append(f"| {key} | {totals['clips']} | {totals['frames']} | {totals['minutes']:.2f} |")
+    lines += [f"excluded: {entry['source']}: {entry['reason']}" for entry in manifest["excluded"]]
     return "\n".join(lines)
 
 
 def add_dataset_command(commands):
     parser = commands.add_parser("dataset", help="real mocap -> egocentric sequences at 25 fps")
-    parser.add_argument("--mocap", nargs="+", required=True, help="BVH / ASF+AMC / AMP npy files or folders")
+    parser.add_argument("--mocap", nargs="+",
+                        help="BVH / ASF+AMC / AMP npy files or folders (default: the full data set's "
+                             f"{', '.join(DEFAULT_MOCAP)})")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--rig", help="built-in joint map to use instead of detecting it")
     parser.add_argument("--joint-map", help="YAML or JSON joint map for a rig without a built-in one")
@@ -171,7 +234,7 @@ def add_dataset_command(commands):
 
 def _run_dataset(args):
     camera = HeadCamera(forward_m=args.camera_forward, up_m=args.camera_up, pitch_deg=args.camera_pitch)
-    manifest = build_dataset(args.mocap, args.out, camera=camera, calibration=args.calibration,
-                             noise=SlamNoise(scale=args.slam_scale), seed=args.seed, rig=args.rig,
-                             map_file=args.joint_map)
+    manifest = build_dataset(args.mocap or default_mocap(), args.out, camera=camera,
+                             calibration=args.calibration, noise=SlamNoise(scale=args.slam_scale), seed=args.seed,
+                             rig=args.rig, map_file=args.joint_map)
     print(summary_table(manifest))

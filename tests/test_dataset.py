@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 
 from ego_msgs_py.transforms import apply_transform, invert_transform
-from egomocap.dataset import build_dataset, split_of, summary_table
+from egomocap.dataset import (DEFAULT_MOCAP, FIXED_SPLITS, build_dataset, default_mocap, performer_of, split_of,
+                              summary_table)
+from egomocap.mocap.load import clip_identity, find_mocap_files
 from egomocap.slam_sim import read_tum
-from data_files import CALIBRATIONS, REPO_MOCAP
+from data_files import CALIBRATIONS, FULL_DATA, REPO_MOCAP, needs_full_data
 
 MOCAP = REPO_MOCAP
 SAMPLE = [MOCAP / "cmu_asfamc/subjects/02/02_01.amc", MOCAP / "cmu_bvh_iclone/subjects/007/007_01.bvh",
@@ -53,8 +55,19 @@ def test_split_by_subject_and_summary(dataset):
                                   "test": ["cmu_asfamc_02_01"]}
     assert split_of("02") == "test" and split_of("005") == "val" and split_of("unknown-performer") in ("train", "val", "test")
     assert split_of("unknown-performer") == split_of("unknown-performer")
-    table = summary_table(manifest)
-    assert "| split: test | 1 |" in table and table.splitlines()[-1].startswith("| all | 3 |")
+    assert split_of("05") == split_of("5") == "val" and split_of("0002") == "test"   # CMU subjects by number
+    frames = {entry["set"]: entry["frames"] for entry in manifest["clips"]}
+    summary = manifest["summary"]
+    minutes = round(frames["cmu_asfamc"] / 25 / 60, 2)
+    assert summary["sources"]["cmu_asfamc"] == {
+        "clips": 1, "frames": frames["cmu_asfamc"], "minutes": minutes, "rigs": ["cmu_asf"],
+        "minutes_per_split": {"train": 0.0, "val": 0.0, "test": minutes}}
+    assert summary["splits"]["train"]["frames"] == frames["cmu_amp_npy"] + frames["cmu_bvh_iclone"]
+    assert summary["all"]["clips"] == 3 and manifest["excluded"] == []
+    table = summary_table(manifest).splitlines()
+    assert table[0] == "| source | rig | clips | frames (25 fps) | minutes | train min | val min | test min |"
+    assert table[4].startswith(f"| cmu_bvh_iclone | character_creator | 1 | {frames['cmu_bvh_iclone']} | ")
+    assert table[-3].startswith("| val | 0 | 0 | 0.00 |") and table[-1].startswith("| all | 3 |")
 
 
 def test_same_inputs_same_outputs(dataset, tmp_path):
@@ -87,3 +100,50 @@ def test_command_line_prints_the_table_and_fails_in_one_line(tmp_path):
                              capture_output=True, text=True, timeout=60)
     assert unknown.returncode == 2 and len(unknown.stderr.strip().splitlines()) == 1
     assert "unknown rig" in unknown.stderr and "Pelvis" in unknown.stderr and "R_shoulder" in unknown.stderr
+
+
+def test_default_sources_need_the_full_data(tmp_path, monkeypatch):
+    monkeypatch.setenv("EGOMOCAP_SHARED_DATA", str(tmp_path / "empty"))
+    with pytest.raises(ValueError, match=r"the full development data set is not here \(searched .*empty\)"):
+        default_mocap()
+
+
+@needs_full_data
+def test_default_sources_are_the_full_data_mocap_without_the_unmapped_rigs():
+    assert default_mocap() == [FULL_DATA / folder for folder in DEFAULT_MOCAP]
+    files = find_mocap_files(default_mocap())
+    assert (FULL_DATA / "mocap_more" / "unmapped_rigs").is_dir()
+    assert not [path for path in files if "unmapped_rigs" in path.parts]
+    assert len(files) == 57 + 288 + 36
+
+
+@needs_full_data
+def test_split_keeps_val_and_test_performers_out_of_train():
+    """Every performer of the default sources has its split in the table (none is hashed), the new
+    ones train; the test and val performers are CMU 02, CMU 005 and the Indian dance, and no clip
+    of theirs is in train whatever its set spells their number as."""
+    splits = {}
+    for path in find_mocap_files(default_mocap()):
+        _, subject, set_name = clip_identity(path)
+        assert performer_of(subject) in FIXED_SPLITS, (path, subject)
+        splits.setdefault(split_of(subject), set()).add((set_name, subject))
+    assert splits["test"] == {("cmu_asfamc", "02")}
+    assert splits["val"] == {("cmu_bvh_iclone", "005"), ("cmu_bvh_acrnn", "indian")}
+    held_out = {performer_of(subject) for split in ("val", "test") for _, subject in splits[split]}
+    assert not {performer_of(subject) for _, subject in splits["train"]} & held_out
+    new = {("hdm05_cuts", actor) for actor in ("bd", "bk", "dg", "mm", "tr")} | {
+        ("cmu_bvh_daz", subject) for subject in ("08", "09", "10", "12", "13", "14")}
+    assert new <= splits["train"]
+
+
+@needs_full_data
+def test_excluded_clips_are_listed_with_their_reason(tmp_path):
+    runs = FULL_DATA / "mocap_more/cmu_bvh_daz/09"
+    lines = []
+    manifest = build_dataset([runs / "09_01.bvh", runs / "09_10.bvh"], tmp_path, progress=lines.append)
+    assert [entry["clip"] for entry in manifest["clips"]] == ["cmu_bvh_daz_09_01"]
+    assert manifest["excluded"] == [{"source": str(runs / "09_10.bvh"), "reason": manifest["excluded"][0]["reason"]}]
+    assert manifest["excluded"][0]["reason"].startswith("broken capture")
+    assert lines[0].startswith(f"excluded {runs / '09_10.bvh'}: broken capture")
+    assert summary_table(manifest).splitlines()[-1].startswith(f"excluded: {runs / '09_10.bvh'}: broken capture")
+    assert not (tmp_path / "cmu_bvh_daz_09_10.npz").exists()

@@ -1,6 +1,8 @@
-"""Mocap readers on the real CMU data (every clip) and on small hand-made files."""
+"""Mocap readers on the real data (every clip of ../mocap, samples of ../mocap_more) and on small
+hand-made files."""
 
 import functools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,14 +12,30 @@ from egomocap.mocap.asfamc import read_asf_amc
 from egomocap.mocap.bvh import read_bvh
 from egomocap.mocap.clip import MocapError
 from ego_msgs_py.transforms import axis_rotation
-from egomocap.mocap.load import find_mocap_files, load_clip, read_motion
-from data_files import FULL_MOCAP, full_data_files, needs_full_data
+from egomocap.mocap.load import clip_identity, find_mocap_files, load_clip, read_motion
+from egomocap.mocap.rigs import set_override
+from data_files import FULL_DATA, FULL_MOCAP, full_data_files, needs_full_data
 
 MOCAP = FULL_MOCAP
-FILES = full_data_files(lambda: find_mocap_files([MOCAP]))
-FILE_IDS = [str(path.relative_to(MOCAP)) for path in FILES]
+MORE = FULL_DATA / "mocap_more"
+MORE_SETS = ("hdm05_cuts", "cmu_bvh_daz")
+# The new sets are checked in detail on samples: reading all their 324 clips takes over half a
+# minute. One jog (in a circle) and one sneak per HDM05 actor (bk's sneak is the one .AMC file),
+# one clip per CMU subject of cmu_bvh_daz; `egomocap dataset` converts every clip
+# (docs/dataset.md) and test_every_new_clip_is_found_and_named checks them all without reading.
+HDM05_LOCOMOTION = [f"hdm05_cuts/{actor}/HDM_{actor}_{motion}_120.{suffix}" for actor, motion, suffix in [
+    ("bd", "jogLeftCircle4StepsRstart_001", "amc"), ("bd", "sneak2StepsLStart_001", "amc"),
+    ("bk", "jogLeftCircle4StepsRstart_003", "amc"), ("bk", "sneak2StepsLStart_006", "AMC"),
+    ("dg", "jogLeftCircle4StepsRstart_008", "amc"), ("dg", "sneak2StepsLStart_007", "amc"),
+    ("mm", "jogLeftCircle4StepsRstart_011", "amc"), ("mm", "sneak2StepsLStart_011", "amc"),
+    ("tr", "jogLeftCircle4StepsRstart_014", "amc"), ("tr", "sneak2StepsLStart_014", "amc")]]
+DAZ_SAMPLES = ["cmu_bvh_daz/08/08_01.bvh", "cmu_bvh_daz/09/09_01.bvh", "cmu_bvh_daz/10/10_04.bvh",
+               "cmu_bvh_daz/12/12_01.bvh", "cmu_bvh_daz/13/13_10.bvh", "cmu_bvh_daz/14/14_07.bvh"]
+FILES = full_data_files(lambda: find_mocap_files([MOCAP]) + [MORE / name for name in HDM05_LOCOMOTION + DAZ_SAMPLES])
+FILE_IDS = [str(path.relative_to(FULL_DATA)) for path in FILES]
 RIG_OF_SET = {"cmu_asfamc": "cmu_asf", "cmu_bvh_iclone": "character_creator",
-              "cmu_bvh_acrnn": "daz_cgspeed", "cmu_amp_npy": "amp_humanoid"}
+              "cmu_bvh_acrnn": "daz_cgspeed", "cmu_amp_npy": "amp_humanoid",
+              "hdm05_cuts": "cmu_asf", "cmu_bvh_daz": "daz_cgspeed"}
 # Bones between two points of one rigid body keep their length in every rig. The neck-shoulder
 # bones also span the clavicles (which move in Character Creator), and the shoulder-hip bones the
 # bending spine: those are checked for plausible size instead.
@@ -33,6 +51,21 @@ def clip_of(path):
     return load_clip(path)
 
 
+def set_of(path):
+    """The set folder of a file of the full data: mocap/<set>/... or mocap_more/<set>/..."""
+    return path.relative_to(FULL_DATA).parts[1]
+
+
+def heading_error_deg(clip):
+    """Angle between where the clip goes (the sum of the hip centre's steps) and where its head
+    faces on average, both horizontal."""
+    steps = np.diff(clip.joints[:, [JOINT_INDEX["R_hip"], JOINT_INDEX["L_hip"]]].mean(axis=1), axis=0)
+    travel = steps[:, :2].sum(axis=0)
+    facing = clip.head_rotation[:, :2, 0].mean(axis=0)
+    cosine = travel @ facing / np.linalg.norm(travel) / np.linalg.norm(facing)
+    return np.degrees(np.arccos(np.clip(cosine, -1, 1)))
+
+
 def lowest_foot(clip):
     """Per frame, the height of the lowest ankle or toe."""
     feet = [JOINT_INDEX[name] for name in ("R_ankle", "R_foot", "L_ankle", "L_foot")]
@@ -41,12 +74,14 @@ def lowest_foot(clip):
 
 @needs_full_data
 def test_finds_every_clip_of_every_set():
-    sets = [path.relative_to(MOCAP).parts[0] for path in FILES]
+    found = find_mocap_files([MOCAP, *(MORE / name for name in MORE_SETS)])
+    sets = [set_of(path) for path in found]
     assert {name: sets.count(name) for name in RIG_OF_SET} == {
-        "cmu_asfamc": 14, "cmu_bvh_iclone": 31, "cmu_bvh_acrnn": 6, "cmu_amp_npy": 6}
-    names = {path.name for path in FILES}
+        "cmu_asfamc": 14, "cmu_bvh_iclone": 31, "cmu_bvh_acrnn": 6, "cmu_amp_npy": 6,
+        "hdm05_cuts": 288, "cmu_bvh_daz": 36}   # the data's README counts 287 HDM05 clips: not the .AMC
+    names = {path.name for path in found}
     assert "amp_humanoid_tpose.npy" not in names and "standard.bvh" not in names
-    assert FILES == sorted(FILES)
+    assert found == sorted(found)
     assert find_mocap_files([MOCAP / "cmu_asfamc" / "subjects" / "02" / "02_01.amc", MOCAP / "cmu_amp_npy"]) == \
         [MOCAP / "cmu_amp_npy" / f"amp_humanoid_{n}.npy"
          for n in ("backflip", "cartwheel", "dance", "hop", "run", "walk")] \
@@ -57,8 +92,8 @@ def test_finds_every_clip_of_every_set():
 @pytest.mark.parametrize("path", FILES, ids=FILE_IDS)
 def test_every_clip_converts_with_detected_rig(path):
     clip = clip_of(path)
-    dataset = path.relative_to(MOCAP).parts[0]
-    assert clip.rig == RIG_OF_SET[dataset]
+    dataset = set_of(path)
+    assert clip.rig == RIG_OF_SET[dataset] and clip.source_set == dataset
     assert clip.fps == 25.0 and clip.frames > 10
     assert clip.name.startswith(dataset + "_") and clip.name.replace("_", "").replace("-", "").isalnum()
     for array in (clip.joints, clip.head_position, clip.head_rotation):
@@ -72,10 +107,24 @@ def test_every_clip_converts_with_detected_rig(path):
 def test_names_and_subjects():
     names = {clip_of(path).name: clip_of(path).subject
              for path in [MOCAP / "cmu_asfamc/subjects/02/02_01.amc", MOCAP / "cmu_bvh_iclone/subjects/005/005_01.bvh",
-                          MOCAP / "cmu_bvh_acrnn/salsa/01.bvh", MOCAP / "cmu_amp_npy/amp_humanoid_walk.npy"]}
+                          MOCAP / "cmu_bvh_acrnn/salsa/01.bvh", MOCAP / "cmu_amp_npy/amp_humanoid_walk.npy",
+                          MORE / "cmu_bvh_daz/08/08_01.bvh", MORE / HDM05_LOCOMOTION[3]]}
     assert names == {"cmu_asfamc_02_01": "02", "cmu_bvh_iclone_005_01": "005",
-                     "cmu_bvh_acrnn_salsa_01": "salsa", "cmu_amp_npy_walk": "amp"}
+                     "cmu_bvh_acrnn_salsa_01": "salsa", "cmu_amp_npy_walk": "amp",
+                     "cmu_bvh_daz_08_01": "08", "hdm05_cuts_bk_HDM_bk_sneak2StepsLStart_006_120": "bk"}
     assert len({clip_of(path).name for path in FILES}) == len(FILES)
+
+
+@needs_full_data
+def test_every_new_clip_is_found_and_named():
+    """Every clip of the new sets is found (each AMC with its actor's ASF) and gets a unique name,
+    its set and its performer from its place, without reading the motion."""
+    files = find_mocap_files([MORE / name for name in MORE_SETS])
+    identities = [clip_identity(path) for path in files]
+    assert len({name for name, _, _ in identities}) == len(files) == 324
+    subjects = {(set_name, subject) for _, subject, set_name in identities}
+    assert subjects == {("hdm05_cuts", actor) for actor in ("bd", "bk", "dg", "mm", "tr")} | {
+        ("cmu_bvh_daz", subject) for subject in ("08", "09", "10", "12", "13", "14")}
 
 
 @needs_full_data
@@ -93,10 +142,13 @@ def test_left_right_symmetric(path):
     # Limbs within 5%. The neck point sits on the spine above the clavicles, so the neck-shoulder
     # pair also carries the performer's calibrated shoulder asymmetry (CMU subject 01: right
     # shoulder 1.5 cm higher, clavicles 3.45 vs 3.58 units: 7%). The torso sides (shoulder-hip)
-    # differ for as long as the performer leans to one side.
-    tolerance = {JOINT_INDEX["R_shoulder"]: 0.1, JOINT_INDEX["R_hip"]: None}
+    # differ for as long as the performer leans to one side. HDM05's skeletons (one ASF per actor)
+    # are less even, as their ASF bone lengths say: bk's forearms 0.197 and 0.223 m (12%), dg's
+    # neck-shoulder 0.244 and 0.274 m (11%), bd's and dg's feet 8%.
+    limbs = 0.12 if set_of(path) == "hdm05_cuts" else 0.05
+    tolerance = {JOINT_INDEX["R_shoulder"]: max(limbs, 0.1), JOINT_INDEX["R_hip"]: None}
     for right, left in LEFT_RIGHT_BONE_PAIRS:
-        relative = tolerance.get(right, 0.05)
+        relative = tolerance.get(right, limbs)
         if relative is not None:
             assert abs(lengths[right] - lengths[left]) < relative * max(lengths[right], lengths[left])
 
@@ -110,8 +162,8 @@ def test_plausible_scale_up_axis_and_floor(path):
         assert 0.3 < lengths[JOINT_INDEX[knee_or_ankle]] < 0.55
     for elbow in ("R_elbow", "L_elbow"):                                 # upper arm
         assert 0.2 < lengths[JOINT_INDEX[elbow]] < 0.4
-    for shoulder in ("R_shoulder", "L_shoulder"):                        # half shoulder width
-        assert 0.08 < lengths[JOINT_INDEX[shoulder]] < 0.25
+    for shoulder in ("R_shoulder", "L_shoulder"):   # half shoulder width (HDM05 bk, dg: up to 0.27 m)
+        assert 0.08 < lengths[JOINT_INDEX[shoulder]] < 0.3
     for hip in ("R_hip", "L_hip"):                                       # torso side
         assert 0.35 < lengths[JOINT_INDEX[hip]] < 0.7
     floor = lowest_foot(clip)
@@ -127,9 +179,9 @@ def test_plausible_scale_up_axis_and_floor(path):
 @needs_full_data
 @pytest.mark.parametrize("path", FILES, ids=FILE_IDS)
 def test_resampled_to_25_fps_preserving_duration(path):
-    motion = read_motion(path)
+    captured = read_motion(path).frames - set_override(path).get("lead_in_frames", 0)
     clip = clip_of(path)
-    source_duration = (motion.frames - 1) / clip.source_fps
+    source_duration = (captured - 1) / clip.source_fps
     assert abs((clip.frames - 1) / clip.fps - source_duration) < 1 / clip.fps
     assert clip.frames == int(np.floor(source_duration * 25 + 1e-9)) + 1
 
@@ -141,6 +193,25 @@ def test_frame_rates():
     assert clip_of(MOCAP / "cmu_bvh_acrnn/indian/13.bvh").source_fps == 120
     assert clip_of(MOCAP / "cmu_bvh_acrnn/salsa/01.bvh").source_fps == 60   # rigs/sets.yaml override
     assert clip_of(MOCAP / "cmu_amp_npy/amp_humanoid_backflip.npy").source_fps == 16
+    # HDM05 cuts say so in their names (*_120.amc). Every cmu_bvh_daz header says 120 fps, as CMU's
+    # index does for these trials, and at 120 the motion is human: the walks of subject 08 go at
+    # 1.0-1.8 m/s, the runs of subject 09 at 3.1-3.5 m/s (median hip speed).
+    assert {clip_of(MORE / name).source_fps for name in HDM05_LOCOMOTION + DAZ_SAMPLES} == {120}
+
+
+@needs_full_data
+def test_cgspeed_lead_in_is_dropped(tmp_path):
+    """The daz clips open with a T-pose and a blend into the motion (rigs/sets.yaml): without it,
+    their first frames move like the rest of the walk; the same file outside its set keeps it."""
+    for name in ("08/08_01.bvh", "08/08_07.bvh"):
+        clip = clip_of(MORE / "cmu_bvh_daz" / name)
+        speeds = np.linalg.norm(np.diff(clip.joints, axis=0), axis=2).max(axis=1) * clip.fps
+        assert speeds[:3].max() < 1.2 * np.percentile(speeds, 99), (name, speeds[:3])
+        elsewhere = tmp_path / Path(name).name
+        elsewhere.write_bytes((MORE / "cmu_bvh_daz" / name).read_bytes())
+        kept = load_clip(elsewhere)
+        kept_speeds = np.linalg.norm(np.diff(kept.joints, axis=0), axis=2).max(axis=1) * kept.fps
+        assert kept_speeds[0] > 2 * np.percentile(speeds, 99), (name, kept_speeds[:3])
 
 
 @needs_full_data
@@ -154,6 +225,23 @@ def test_head_frame_upright_and_facing_the_walk(walk):
     mean_forward = forward[:, :2].mean(axis=0)
     cosine = walk_direction @ mean_forward / np.linalg.norm(walk_direction) / np.linalg.norm(mean_forward)
     assert cosine > np.cos(np.radians(30))
+
+
+@needs_full_data
+@pytest.mark.parametrize("name", HDM05_LOCOMOTION + DAZ_SAMPLES[:4])
+def test_new_sets_upright_and_facing_where_they_go(name):
+    """Sides not swapped (a mirrored skeleton would face backward: 180 degrees) and bodies upright.
+    Jogging in a circle the head looks into the turn (up to 28 degrees off the path); sneaking,
+    the torso leans forward by up to 30 degrees and the head by up to 29 (tr, dg)."""
+    clip = clip_of(MORE / name)
+    assert heading_error_deg(clip) < (40 if "jogLeftCircle" in name else 30)
+    hips = clip.joints[:, [JOINT_INDEX["R_hip"], JOINT_INDEX["L_hip"]]].mean(axis=1)
+    neck_over_hips = clip.joints[:, JOINT_INDEX["Neck"]] - hips
+    torso_tilt = np.degrees(np.arccos(neck_over_hips[:, 2] / np.linalg.norm(neck_over_hips, axis=1)))
+    head_tilt = np.degrees(np.arccos(np.clip(clip.head_rotation[:, 2, 2], -1, 1)))
+    sneaking = "sneak" in name
+    assert np.median(torso_tilt) < (35 if sneaking else 20)
+    assert head_tilt.mean() < (35 if sneaking else 25)
 
 
 @needs_full_data

@@ -9,8 +9,8 @@ import yaml
 from ego_msgs_py.skeleton import JOINT_NAMES
 from egomocap.mocap.clip import MocapError
 from egomocap.mocap.load import load_clip, read_motion
-from egomocap.mocap.rigs import BUILTIN_RIGS, TARGETS, builtin_map, detect_rig, set_override
-from data_files import FULL_MOCAP, WALK, needs_full_data
+from egomocap.mocap.rigs import BUILTIN_RIGS, TARGETS, builtin_map, detect_rig, set_override, set_overrides
+from data_files import FULL_DATA, FULL_MOCAP, WALK, needs_full_data
 
 MOCAP = FULL_MOCAP
 
@@ -113,13 +113,15 @@ def test_builtin_maps_map_every_target():
 
 @needs_full_data
 @pytest.mark.parametrize("sample, rig", [
-    ("cmu_asfamc/subjects/01/01_01.amc", "cmu_asf"),
-    ("cmu_bvh_iclone/subjects/006/006_01.bvh", "character_creator"),
-    ("cmu_bvh_acrnn/indian/13.bvh", "daz_cgspeed"),
-    ("cmu_amp_npy/amp_humanoid_run.npy", "amp_humanoid"),
+    ("mocap/cmu_asfamc/subjects/01/01_01.amc", "cmu_asf"),
+    ("mocap/cmu_bvh_iclone/subjects/006/006_01.bvh", "character_creator"),
+    ("mocap/cmu_bvh_acrnn/indian/13.bvh", "daz_cgspeed"),
+    ("mocap/cmu_amp_npy/amp_humanoid_run.npy", "amp_humanoid"),
+    ("mocap_more/hdm05_cuts/tr/HDM_tr_throwBasketball_012_120.amc", "cmu_asf"),
+    ("mocap_more/cmu_bvh_daz/13/13_11.bvh", "daz_cgspeed"),
 ])
 def test_detects_the_builtin_rig_of_each_set(sample, rig):
-    joint_map, _ = detect_rig(read_motion(MOCAP / sample).joint_names, sample)
+    joint_map, _ = detect_rig(read_motion(FULL_DATA / sample).joint_names, sample)
     assert joint_map.rig == rig
 
 
@@ -255,9 +257,29 @@ def test_explicit_builtin_rig(tmp_path):
 
 
 @needs_full_data
-def test_set_override_applies_to_salsa_only():
+def test_set_overrides_apply_to_their_sets_and_files():
     assert set_override(MOCAP / "cmu_bvh_acrnn/salsa/01.bvh") == {"fps_override": 60}
     assert set_override(MOCAP / "cmu_bvh_acrnn/indian/13.bvh") == {}
+    daz = FULL_DATA / "mocap_more/cmu_bvh_daz"
+    assert set_override(daz / "12/12_01.bvh") == {"lead_in_frames": 5}
+    assert set_override(daz / "08/08_07.bvh") == {"lead_in_frames": 7}     # the file's own entry wins
+    assert set_override(daz / "09/09_10.bvh")["exclude"].startswith("broken capture")
+    assert set_override(FULL_DATA / "mocap_more/hdm05_cuts/bd/HDM_bd_squat1Reps_001_120.amc") == {}
+
+
+def test_unknown_set_setting_is_an_error(tmp_path, monkeypatch):
+    (tmp_path / "sets.yaml").write_text("some_set:\n  fps: 60\n")
+    monkeypatch.setattr("egomocap.mocap.rigs.RIGS_DIR", tmp_path)
+    with pytest.raises(MocapError, match=r"sets\.yaml: some_set: unknown setting\(s\) fps; allowed: exclude, "
+                                         r"fps_override, lead_in_frames"):
+        set_overrides.__wrapped__()
+
+
+def test_a_lead_in_longer_than_the_clip_is_an_error(tmp_path, monkeypatch):
+    path = humanoid_bvh(tmp_path / "x.bvh", frames=[(0, 0)] * 3)
+    monkeypatch.setattr("egomocap.mocap.load.set_override", lambda _: {"lead_in_frames": 3})
+    with pytest.raises(MocapError, match=r"x\.bvh: clip has 3 frames, no more than its set's lead-in of 3"):
+        load_clip(path, map_file=map_file(tmp_path))
 
 
 def test_map_rate_overrides_the_file(tmp_path):

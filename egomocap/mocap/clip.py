@@ -17,6 +17,7 @@ class MocapError(ValueError):
 class Clip:
     name: str                    # unique, file-name safe: "<set>_<subject>_<trial>", e.g. "cmu_asfamc_02_01"
     subject: str                 # performer id, used for the train/val/test split
+    source_set: str              # folder of the set the file belongs to: "cmu_asfamc", "hdm05_cuts", ...
     source: str                  # path of the source file (the AMC for ASF/AMC)
     rig: str                     # joint map used: "cmu_asf", "character_creator", "daz_cgspeed", "amp_humanoid", or a map file
     source_fps: float            # frame rate read from the file

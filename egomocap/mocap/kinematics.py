@@ -13,7 +13,7 @@ Conventions:
 Everything is vectorised over frames; forward kinematics loops over joints only.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -66,6 +66,10 @@ class Motion:
     @property
     def frames(self):
         return len(self.rotations)
+
+    def from_frame(self, start):
+        """This motion from frame ``start`` on (the frames before it dropped)."""
+        return replace(self, rotations=self.rotations[start:], translations=self.translations[start:])
 
     def resample(self, fps):
         """This motion at ``fps``: local rotations by slerp, translations linearly (see resample_times)."""

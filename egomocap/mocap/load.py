@@ -1,10 +1,11 @@
 """Public entry points: find mocap files, load one as a 15-joint world-frame :class:`Clip`.
 
 Pipeline of :func:`load_clip`: read the file into a :class:`~egomocap.mocap.kinematics.Motion`
-(BVH, ASF/AMC or AMP npy); pick the joint map (given, or detected from the joint names); resample
-the local rotations (slerp) and translations (linear) to the output rate; forward kinematics; scale
-to metres and turn into the world convention (z up, right-handed, REP-103); place the 15 joints and
-the head.
+(BVH, ASF/AMC or AMP npy); pick the joint map (given, or detected from the joint names); apply the
+set's corrections (``rigs/sets.yaml``: its true rate, frames that open the file but are no
+capture); resample the local rotations (slerp) and translations (linear) to the output rate;
+forward kinematics; scale to metres and turn into the world convention (z up, right-handed,
+REP-103); place the 15 joints and the head.
 
 Units and up axis, when neither the format nor the map fixes them (BVH):
 - Unit: the one of 1 m, 1 cm, 1 inch, 1 mm that makes the figure's size closest to a person's.
@@ -110,27 +111,30 @@ def _safe(text):
 
 
 def clip_identity(path):
-    """(name, subject) from the file's place: name "<set>_<subject>_<trial>", subject the performer.
+    """(name, subject, set) from the file's place: name "<set>_<subject>_<trial>", subject the
+    performer, set the folder of the source set.
 
     - ``<set>/subjects/<subject>/<subject>_<trial>.*`` (CMU layouts): the CMU subject number.
     - ``<set>/amp_humanoid_<trial>.npy``: name "<set>_<trial>", subject "amp" (the AMP clips do not
       say which CMU performer they come from).
-    - ``<set>/<group>/<trial>.*`` otherwise (acRNN): the folder, e.g. "salsa".
+    - ``<set>/<group>/<trial>.*`` otherwise: the folder, e.g. "salsa" (acRNN), the CMU subject
+      number (cmu_bvh_daz/08/08_01.bvh) or the HDM05 actor (hdm05_cuts/bd/HDM_bd_*.amc).
+
+    A trial that repeats the subject ("08_01" of subject 08) loses that prefix.
     """
     path = Path(path).resolve()
     folders = path.parent.parts
     if "subjects" in folders[:-1]:
         at = len(folders) - 1 - folders[::-1].index("subjects")
-        subject = folders[at + 1]
-        trial = path.stem[len(subject) + 1:] if path.stem.startswith(f"{subject}_") else path.stem
-        parts = (folders[at - 1], subject, trial)
+        set_name, subject = folders[at - 1], folders[at + 1]
+        parts = (subject, path.stem.removeprefix(f"{subject}_"))
     elif path.suffix.lower() == ".npy":
-        subject = "amp"
-        parts = (folders[-1], path.stem.removeprefix("amp_humanoid_"))
+        set_name, subject = folders[-1], "amp"
+        parts = (path.stem.removeprefix("amp_humanoid_"),)
     else:
-        subject = folders[-1]
-        parts = (folders[-2], subject, path.stem)
-    return "_".join(_safe(part) for part in parts), _safe(subject)
+        set_name, subject = folders[-2], folders[-1]
+        parts = (subject, path.stem.removeprefix(f"{subject}_"))
+    return "_".join(_safe(part) for part in (set_name, *parts)), _safe(subject), set_name
 
 
 def _chain_length(motion, a, b):
@@ -199,8 +203,13 @@ def load_clip(path, rig=None, map_file=None, fps=OUTPUT_FPS):
         joint_map, motion.joint_names = detect_rig(motion.joint_names, path)
     else:
         motion.joint_names = check_map(joint_map, motion.joint_names, path)
+    corrections = set_override(path)
     # a map's rate wins over the set's correction, which wins over the file's
-    motion.fps = float(joint_map.fps or set_override(path).get("fps_override") or motion.fps)
+    motion.fps = float(joint_map.fps or corrections.get("fps_override") or motion.fps)
+    lead_in = corrections.get("lead_in_frames", 0)
+    if lead_in >= motion.frames:
+        raise MocapError(f"{path}: clip has {motion.frames} frames, no more than its set's lead-in of {lead_in}")
+    motion = motion.from_frame(lead_in)
     if joint_map.position_channels == "relative" and motion.position_channels is not None:
         motion.translations = motion.translations + motion.offsets * motion.position_channels
     unit_m = joint_map.unit_m or motion.unit_m or detect_unit(motion, joint_map, path)
@@ -226,7 +235,7 @@ def load_clip(path, rig=None, map_file=None, fps=OUTPUT_FPS):
                 for target in ("L_shoulder", "R_shoulder")}
         body = _body_frame(rest["L_shoulder"] - rest["R_shoulder"], path)
         head_axes = (to_world @ rest_rotations[index[joint_map.joints["head"].joint]]).T @ body
-    name, subject = clip_identity(path)
-    return Clip(name=name, subject=subject, source=str(path), rig=joint_map.rig, source_fps=motion.fps,
-                fps=float(fps), joints=joints, head_position=head_position,
+    name, subject, set_name = clip_identity(path)
+    return Clip(name=name, subject=subject, source_set=set_name, source=str(path), rig=joint_map.rig,
+                source_fps=motion.fps, fps=float(fps), joints=joints, head_position=head_position,
                 head_rotation=head_global @ head_axes)

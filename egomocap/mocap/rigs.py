@@ -222,15 +222,29 @@ def detect_rig(rig_joints, path):
                      f"({', '.join(rig_joints)}); pass a map file (--joint-map) mapping {unmapped_text}")
 
 
+SET_SETTINGS = {"fps_override", "lead_in_frames", "exclude"}
+
+
 @cache
 def set_overrides():
-    """Per-set corrections from rigs/sets.yaml: {folder path suffix (tuple of names): settings}."""
-    data = yaml.safe_load((RIGS_DIR / "sets.yaml").read_text()) or {}
+    """Per-set corrections from rigs/sets.yaml: {path parts (tuple of names): settings}."""
+    source = RIGS_DIR / "sets.yaml"
+    data = yaml.safe_load(source.read_text()) or {}
+    for key, settings in data.items():
+        unknown = set(settings) - SET_SETTINGS
+        if unknown:
+            raise MocapError(f"{source}: {key}: unknown setting(s) {', '.join(sorted(unknown))}; "
+                             f"allowed: {', '.join(sorted(SET_SETTINGS))}")
     return {tuple(Path(key).parts): value for key, value in data.items()}
 
 
+def _contains_run(parts, key):
+    return any(parts[start:start + len(key)] == key for start in range(len(parts) - len(key) + 1))
+
+
 def set_override(path):
-    """The corrections that apply to the file at ``path`` (the longest matching folder suffix)."""
-    folders = Path(path).resolve().parent.parts
-    matches = [(len(key), value) for key, value in set_overrides().items() if folders[-len(key):] == key]
+    """The corrections that apply to the file at ``path``: those of the longest key whose folders
+    (or folders and file name) appear in a row in its path."""
+    parts = Path(path).resolve().parts
+    matches = [(len(key), value) for key, value in set_overrides().items() if _contains_run(parts, key)]
     return max(matches, key=lambda match: match[0])[1] if matches else {}
