@@ -63,11 +63,13 @@ def _ros_value(value):
 
 class NodeProcess:
     """One node process: its output goes to ``log_file`` (and to ``echo`` with a name prefix),
-    which is also where :meth:`output` reads it back, so a long run holds none of it in memory."""
+    which is also where :meth:`output` reads it back, so a long run holds none of it in memory.
+    A log folder used before keeps the earlier runs' logs; :meth:`output` reads only this one's."""
 
     def __init__(self, package, argv, env, log_file, echo=None):
         self.package, self.argv, self.env = package, argv, env
         self.log_file, self.echo = Path(log_file), echo
+        self._log_start = self.log_file.stat().st_size if self.log_file.exists() else 0
         self.proc = None
         self.starts = 0
 
@@ -91,8 +93,12 @@ class NodeProcess:
                         self.echo = None
 
     def output(self):
-        """Everything the node has written (all its starts)."""
-        return self.log_file.read_text() if self.log_file.exists() else ""
+        """Everything the node has written since this object was made (all its starts)."""
+        if not self.log_file.exists():
+            return ""
+        with open(self.log_file, "rb") as log:
+            log.seek(self._log_start)
+            return log.read().decode(errors="replace")
 
     def running(self):
         return self.proc is not None and self.proc.poll() is None

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from egomocap.graph import PARAMS_FILES, node_command, parse_overrides
+from egomocap.graph import PARAMS_FILES, NodeProcess, node_command, parse_overrides
 
 from data_files import CALIBRATIONS, REPO
 from proc_table import running
@@ -74,6 +74,24 @@ def test_ctrl_c_stops_a_launch_started_with_sigint_ignored(processes, tmp_path):
     assert processes.interrupt(proc) == 0, processes.output(proc)
     assert "stopped (ego_pose_estimator 0, ego_global_optimizer 0)" in processes.output(proc)
     assert alive(nodes) == []
+
+
+def test_a_reused_log_folder_does_not_count_an_earlier_runs_lines(tmp_path):
+    """The launcher waits for each node's ready line in its log. A log folder used before (the
+    default one is) holds the last run's ready lines; they made a second launch report both nodes
+    running at once, and a Ctrl-C then caught the nodes still starting (exit 1)."""
+    log = tmp_path / "ego_global_optimizer.log"
+    log.write_text("[INFO] [ego_global_optimizer]: optimising (the last run)\n")
+    node = NodeProcess("ego_global_optimizer", [sys.executable, "-c", "print('optimising (this run)')"],
+                       dict(os.environ), log)
+    assert node.output() == ""
+    node.start()
+    assert node.proc.wait(60) == 0
+    deadline = time.monotonic() + 60
+    while "this run" not in node.output() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert node.output() == "optimising (this run)\n"
+    assert log.read_text().startswith("[INFO] [ego_global_optimizer]: optimising (the last run)")
 
 
 def test_launch_reports_a_node_that_will_not_start_in_one_line(tmp_path):

@@ -29,7 +29,8 @@ from sensor_msgs.msg import Image
 from visualization_msgs.msg import MarkerArray
 
 from ego_msgs_py import convert, topics
-from ego_msgs_py.node_support import ParameterError, ThrottledLog, declare_parameters, log_parameters, run_node
+from ego_msgs_py.node_support import (ParameterError, ThrottledLog, declare_parameters, exit_process, log_parameters,
+                                     run_node)
 
 from .live import LiveOptimizer, StreamSettings
 from .optimizer import OptimizerConfig, SequenceOptimizer
@@ -241,7 +242,7 @@ class GlobalOptimizerNode(Node):
 
 
 def main(args=None):
-    return run_node(GlobalOptimizerNode, args)
+    exit_process(run_node(GlobalOptimizerNode, args))
 
 
 if __name__ == "__main__":

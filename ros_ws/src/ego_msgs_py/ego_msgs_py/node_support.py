@@ -1,6 +1,8 @@
 """Helpers shared by the graph's nodes (rclpy only; the cores stay ROS-free)."""
 
+import os
 import re
+import signal
 import sys
 import threading
 import time
@@ -113,6 +115,26 @@ def run_node(node_class, args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        _ignore_further_ctrl_c()
         node.destroy_node()
         shut_down(rclpy)
     return 0
+
+
+def _ignore_further_ctrl_c():
+    """From here on SIGINT is ignored: rclpy's handler may end the spin through the context before
+    Python raises the same Ctrl-C's KeyboardInterrupt, which then lands in the clean-up (and the
+    process died of SIGINT, 1 in 10 stops on a loaded machine). The launcher kills what lingers."""
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def exit_process(status):
+    """End the process with ``status`` at once, after flushing its output: the interpreter's own
+    teardown of torch and rclpy took 1.5-2.5 s after a clean stop on a loaded 2-core machine,
+    beyond the launcher's stop budget (egomocap.graph.STOP_TIMEOUT_S) under heavier load."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)

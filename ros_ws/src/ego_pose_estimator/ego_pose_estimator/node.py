@@ -23,7 +23,8 @@ from sensor_msgs.msg import CompressedImage, Image
 
 from ego_msgs_py import convert, topics
 from ego_msgs_py.latest import NewestQueue
-from ego_msgs_py.node_support import ParameterError, ThrottledLog, declare_parameters, log_parameters, run_node
+from ego_msgs_py.node_support import (ParameterError, ThrottledLog, declare_parameters, exit_process, log_parameters,
+                                     run_node)
 
 # Mirrored in config/pose_estimator.yaml (a test keeps the two equal).
 DEFAULT_PARAMETERS = {
@@ -160,7 +161,7 @@ class PoseEstimatorNode(Node):
 
 
 def main(args=None):
-    return run_node(PoseEstimatorNode, args)
+    exit_process(run_node(PoseEstimatorNode, args))
 
 
 if __name__ == "__main__":
