@@ -16,14 +16,16 @@ export FASTRTPS_DEFAULT_PROFILES_FILE := $(CURDIR)/egomocap/config/fastdds_local
 
 .PHONY: install demo test test-under-load clean
 
-install: $(INSTALLED) $(BUILT)
+BODY_MODEL := $(VENV)/.body_model
+
+install: $(INSTALLED) $(BUILT) $(BODY_MODEL)
 
 # One line per step; each step's full output goes to a log that is printed only when the step fails.
 INSTALL_LOG := $(VENV)/install.log
 $(INSTALLED): constraints.txt pyproject.toml
 	@test -x $(BIN)/python || { echo "install: venv $(VENV) ($$($(PYTHON) --version))"; $(PYTHON) -m venv $(VENV); }
 	@echo "install: Python packages (pip, pinned by constraints.txt; log: $(INSTALL_LOG))"
-	@{ $(PIP) install -c constraints.txt pip setuptools && $(PIP) install -c constraints.txt -e '.[dev]'; } \
+	@{ $(PIP) install -c constraints.txt pip setuptools && $(PIP) install -c constraints.txt -e '.[dev,render]'; } \
 		>$(INSTALL_LOG) 2>&1 || { tail -n 30 $(INSTALL_LOG); echo "install: pip failed (whole log: $(INSTALL_LOG))"; exit 1; }
 	@touch $@
 
@@ -33,6 +35,14 @@ $(BUILT): $(INSTALLED) $(ROS_SOURCES)
 		|| { cat log/latest_build/*/stderr.log; echo "install: colcon build failed (logs: ros_ws/log/latest_build)"; exit 1; }
 	@touch $@
 	@echo "install: done"
+
+# The renderer's body model is built once per machine into the user cache (about a minute, 49 MB
+# kept), and its rasteriser compiled, so that the first render does not pay for either.
+$(BODY_MODEL): $(INSTALLED)
+	@echo "install: body model for the renderer (anny, built once into ~/.cache/egomocap/anny)"
+	@$(BIN)/python -m egomocap.render.anny_body >$(INSTALL_LOG) 2>&1 \
+		|| { tail -n 30 $(INSTALL_LOG); echo "install: body model build failed (whole log: $(INSTALL_LOG))"; exit 1; }
+	@touch $@
 
 # The demo's own output folder is replaced on each run (the demo never overwrites a folder itself).
 DEMO_OUT ?= demo_out

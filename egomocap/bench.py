@@ -1,6 +1,8 @@
 """`egomocap bench --out BENCH.json`: the performance figures, each a median over repeated runs.
 
-Measured so far: ``estimator_fps`` (:func:`estimator_figures`), ``renderer_fps`` (256x256 crop), ``prior_window_ms`` (encode + decode of one
+Measured so far: ``estimator_fps`` (:func:`estimator_figures`), ``renderer_fps`` (the anny-mesh
+renderer, 256x256 crop, one core, :func:`mesh_renderer_figures`; ``capsule_renderer_fps`` the
+capsule renderer the shipped estimator was trained on), ``prior_window_ms`` (encode + decode of one
 10-frame window by the shipped local prior, batch 1), ``optimizer_ms_per_segment`` (local + global
 stage, default configuration, shipped priors) and ``paper_config_ms_per_segment`` (the paper's
 configuration in the same process: conv priors of the paper's size, latent 2048, LBFGS with 25
@@ -167,13 +169,30 @@ def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
                         "per_run": per_run}}
 
 
+def mesh_renderer_figures(calibration, repeats=3):
+    """``renderer_fps``: the anny-mesh renderer on one core (render/mesh_renderer.py), chunks of
+    25 frames of the repository's walk 007_01 as training renders them, everything included."""
+    import tempfile
+
+    from egomocap.dataset import build_dataset
+    from egomocap.paths import REPOSITORY_DATA
+    from egomocap.render.mesh_renderer import benchmark_mesh_renderer
+
+    with tempfile.TemporaryDirectory() as folder:
+        walk = REPOSITORY_DATA / "mocap" / "cmu_bvh_iclone" / "subjects" / "007" / "007_01.bvh"
+        manifest = build_dataset([walk], folder, progress=lambda line: None)
+        result = benchmark_mesh_renderer(calibration, Path(folder) / manifest["clips"][0]["file"], repeats=repeats)
+    return {"renderer_fps": result["frames_per_second"], "renderer": {"mesh": "anny, 13,718 vertices", **result}}
+
+
 def run_bench(calibration, repeats=9, latency_runs=3):
     from egomocap.render import benchmark_renderer
 
-    rendering = benchmark_renderer(calibration, sizes=(256,), repeats=repeats)
+    capsules = benchmark_renderer(calibration, sizes=(256,), repeats=repeats)
     return {
         **estimator_figures(calibration, repeats),
-        "renderer_fps": rendering["sizes"]["256"]["frames_per_second"],
+        **mesh_renderer_figures(calibration),
+        "capsule_renderer_fps": capsules["sizes"]["256"]["frames_per_second"],
         "prior_window_ms": round(prior_window_ms(), 3),
         **optimizer_segment_ms(calibration),
         **live_latency(calibration, latency_runs),

@@ -11,6 +11,9 @@ with different bodies and scenes, and keeps them in a cache folder:
 - ``<split>_cache.json``: what the cache was made from (dataset manifest and calibration
   digests, looks, chunk, seed); a cache that does not match is rendered anew.
 
+Two renderers (``RENDERERS``): capsule bodies, or anny meshes whose labels (``local``,
+``joints_2d``, ``distances``) are the drawn body's own joints rather than the mocap's.
+
 A clip's frames are cut into chunks of ``chunk`` frames (1 s at 25 fps) and every chunk of every
 look draws its own body shape and appearance (room, clothing, lighting, sensor), so the network
 sees hundreds of bodies and rooms rather than one per clip, while the motion within a chunk stays
@@ -21,6 +24,7 @@ import hashlib
 import json
 import os
 import time
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -28,8 +32,12 @@ import numpy as np
 
 from egomocap.render.cli import frame_rng, load_sequence, sequence_look
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 LABEL_KEYS = ("joints_2d", "distances", "local", "visible", "in_circle", "clip", "frame")
+# "capsules": render/renderer.py, what the shipped estimator was trained on (kept to reproduce it
+# until the mesh-trained one ships); "mesh": anny bodies, render/mesh_renderer.py, whose labels
+# are the drawn body's own joints.
+RENDERERS = ("capsules", "mesh")
 
 
 def file_digest(path):
@@ -58,26 +66,56 @@ def split_clips(dataset_dir, split):
 _RENDERERS = {}
 
 
+def _renderer(kind, calibration):
+    if (kind, calibration) not in _RENDERERS:
+        if kind == "mesh":
+            from egomocap.render.mesh_renderer import MeshRenderer as renderer_class
+        else:
+            from egomocap.render import FisheyeRenderer as renderer_class
+        _RENDERERS[kind, calibration] = renderer_class.from_file(calibration)
+    return _RENDERERS[kind, calibration]
+
+
+def _capsule_frames(renderer, sequence, chunk_name, start, stop, seed):
+    """(frame, camera-frame label joints) of a chunk drawn as capsule bodies."""
+    shape, appearance = sequence_look(seed, chunk_name, sequence["cam_to_world"][start:stop])
+    for index in range(start, stop):
+        yield renderer.render(sequence["local"][index], sequence["camera_from_head"],
+                              sequence["cam_to_world"][index], frame_rng(seed, chunk_name, index), 256,
+                              appearance=appearance, shape=shape), sequence["local"][index]
+
+
+def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed):
+    """(frame, camera-frame label joints) of a chunk drawn as one anny body in one look."""
+    from ego_msgs_py.transforms import invert_transform
+    from egomocap.render.anny_body import AnnyBody, BodyShape
+    from egomocap.render.looks import MeshLook
+
+    cam_to_world = sequence["cam_to_world"][start:stop]
+    rng = np.random.default_rng([seed, zlib.crc32(chunk_name.encode())])
+    body = AnnyBody(BodyShape.sample(rng))
+    look = MeshLook.sample(rng, body, cam_to_world[:, :3, 3])
+    world_joints = np.einsum("tij,tkj->tki", cam_to_world[:, :3, :3], sequence["local"][start:stop]) \
+        + cam_to_world[:, None, :3, 3]
+    posed = body.pose(world_joints, cam_to_world @ invert_transform(sequence["camera_from_head"]))
+    for offset, index in enumerate(range(start, stop)):
+        frame = renderer.render(body, posed.vertices[offset], posed.joints[offset], posed.world_from_camera[offset],
+                                look, frame_rng(seed, chunk_name, index), 256)
+        yield frame, frame.local_joints
+
+
 def _render_chunk(task):
     """Worker: one chunk of one clip in one look -> (images, labels)."""
-    from egomocap.render import FisheyeRenderer
-
-    calibration, path, clip_index, name, start, stop, seed = task
-    renderer = _RENDERERS.get(calibration)
-    if renderer is None:
-        renderer = _RENDERERS[calibration] = FisheyeRenderer.from_file(calibration)
-    sequence = load_sequence(path)
-    chunk_name = f"{name}/{start}"
-    shape, appearance = sequence_look(seed, chunk_name, sequence["cam_to_world"][start:stop])
+    kind, calibration, path, clip_index, name, start, stop, seed = task
+    renderer = _renderer(kind, calibration)
+    frames = (_mesh_frames if kind == "mesh" else _capsule_frames)(
+        renderer, load_sequence(path), f"{name}/{start}", start, stop, seed)
     images, labels = [], {key: [] for key in LABEL_KEYS}
-    for index in range(start, stop):
-        frame = renderer.render(sequence["local"][index], sequence["camera_from_head"],
-                                sequence["cam_to_world"][index], frame_rng(seed, chunk_name, index), 256,
-                                appearance=appearance, shape=shape)
+    for index, (frame, local) in zip(range(start, stop), frames):
         images.append(frame.image)
         labels["joints_2d"].append(frame.joints_2d)
         labels["distances"].append(frame.distances)
-        labels["local"].append(sequence["local"][index])
+        labels["local"].append(local)
         labels["visible"].append(frame.visible)
         labels["in_circle"].append(renderer.camera.inside_circle(frame.joints_2d))
         labels["clip"].append(clip_index)
@@ -85,13 +123,13 @@ def _render_chunk(task):
     return np.stack(images), {key: np.asarray(value) for key, value in labels.items()}
 
 
-def _chunk_tasks(calibration, clips, looks, chunk, seed):
+def _chunk_tasks(kind, calibration, clips, looks, chunk, seed):
     tasks = []
     for look in range(looks):
         for clip_index, (name, path) in enumerate(clips):
             with np.load(path) as data:
                 frames = len(data["local"])
-            tasks += [(str(calibration), str(path), clip_index, name, start, min(start + chunk, frames),
+            tasks += [(kind, str(calibration), str(path), clip_index, name, start, min(start + chunk, frames),
                        seed * 1000 + look) for start in range(0, frames, chunk)]
     return tasks
 
@@ -115,11 +153,15 @@ class RenderCache:
         return cls(images, labels, clips)
 
 
-def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, seed=0, jobs=2, progress=print):
-    """Render (or reuse) the cache of ``split``; returns the :class:`RenderCache`."""
+def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, seed=0, jobs=2, progress=print,
+                renderer="capsules"):
+    """Render (or reuse) the cache of ``split`` with ``renderer`` (RENDERERS); returns the :class:`RenderCache`."""
+    if renderer not in RENDERERS:
+        raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, got {renderer!r}")
     manifest, clips = split_clips(dataset_dir, split)
     cache_dir = Path(cache_dir)
-    record = {"version": CACHE_VERSION, "split": split, "looks": looks, "chunk": chunk, "seed": seed,
+    record = {"version": CACHE_VERSION, "renderer": renderer, "split": split, "looks": looks, "chunk": chunk,
+              "seed": seed,
               "dataset_manifest_sha256": file_digest(Path(dataset_dir) / "manifest.json"),
               "calibration": Path(calibration).name, "calibration_sha256": file_digest(calibration),
               "clips": [name for name, _ in clips]}
@@ -133,8 +175,8 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
             progress(f"{split}: reusing {done['frames']} cached renders in {cache_dir}")
             return RenderCache.load(cache_dir, split)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    tasks = _chunk_tasks(calibration, clips, looks, chunk, seed)
-    total = sum(stop - start for _, _, _, _, start, stop, _ in tasks)
+    tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed)
+    total = sum(task[6] - task[5] for task in tasks)
     # Written beside and renamed when complete, so that a reader of the old cache keeps its file.
     partial = cache_dir / f"{split}_images.partial.npy"
     images = np.lib.format.open_memmap(partial, mode="w+", dtype=np.uint8, shape=(total, 256, 256, 3))

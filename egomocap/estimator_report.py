@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ego_msgs_py.skeleton import DRAW_EDGES
-from egomocap.estimator_data import build_cache
+from egomocap.estimator_data import RENDERERS, build_cache
 from egomocap.train_estimator import predict, validation_figures
 
 TILE = 384
@@ -53,21 +53,23 @@ def picture_row(cache, crop, uv_pred, indices, caption):
     return np.concatenate([band, row], axis=0)
 
 
-def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictures=6, progress=print):
+def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictures=6, progress=print,
+                     renderer="capsules"):
     """Figures and pictures of ``model`` on the val split rendered with each of ``calibrations``."""
     from ego_msgs_py.fisheye import FisheyeCamera
     from ego_pose_estimator.estimator import load_estimator
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    report, rows = {"model": str(model), "split": "val", "calibrations": {}}, []
+    report, rows = {"model": str(model), "split": "val", "renderer": renderer, "calibrations": {}}, []
     indices = None
     for calibration in calibrations:
         name = Path(calibration).stem
         estimator = load_estimator(model, FisheyeCamera.from_file(calibration))
         if estimator.crop.input_size != 256:
             raise ValueError(f"{model}: the report renders 256x256 crops; this model takes {estimator.crop.input_size}")
-        cache = build_cache(dataset, calibration, Path(cache_dir) / name, "val", looks=1, jobs=jobs, progress=progress)
+        cache = build_cache(dataset, calibration, Path(cache_dir) / name, "val", looks=1, jobs=jobs, progress=progress,
+                            renderer=renderer)
         everything = np.arange(len(cache))
         local, uv = predict(estimator, cache, everything)
         figures = validation_figures(local, uv, cache.labels, everything, estimator.crop)
@@ -103,6 +105,8 @@ def add_estimator_report_command(commands):
     parser.add_argument("--out", required=True, help="folder for ESTIMATOR.json, ESTIMATOR.md, ESTIMATOR_val.png")
     parser.add_argument("--cache", default="data/estimator_cache", help="folder for the cached renders")
     parser.add_argument("--jobs", type=int, default=2, help="render processes")
+    parser.add_argument("--renderer", choices=RENDERERS, default="capsules",
+                        help="val renders: capsule bodies (the shipped model's training data) or anny meshes")
     parser.set_defaults(run=_run_estimator_report)
 
 
@@ -113,5 +117,5 @@ def _run_estimator_report(args):
     for calibration in calibrations:
         if not Path(calibration).is_file():
             raise ValueError(f"calibration {calibration}: no such file")
-    estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs)
+    estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs, renderer=args.renderer)
     print((Path(args.out) / "ESTIMATOR.md").read_text(), end="")

@@ -41,7 +41,7 @@ from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
 from ego_pose_estimator.estimator import PoseEstimator
 from ego_pose_estimator.network import NORM_MEAN, NORM_STD, EgoPoseNet, parameter_count, save_model
-from egomocap.estimator_data import build_cache, file_digest
+from egomocap.estimator_data import RENDERERS, build_cache, file_digest
 from egomocap.metrics import align
 from egomocap.render.renderer import HEATMAP_SIGMA_CELLS
 from egomocap.train_prior import git_commit
@@ -177,15 +177,17 @@ def _progress_line(step, steps, losses, rate, started):
 def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32, lr=2e-3, weight_decay=1e-4,
                     warmup=300, distance_weight=20.0, looks=2, max_roll_deg=12.0, max_zoom=0.08, val_every=1000,
                     val_stride=2, checkpoint_every=500, seed=0, threads=2, jobs=2, resume=False, config=None,
-                    log=print):
+                    renderer="capsules", log=print):
     """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``)."""
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     out, cache_dir = Path(out), Path(cache_dir)
     camera = FisheyeCamera.from_file(calibration)
-    train = build_cache(dataset, calibration, cache_dir, "train", looks=looks, seed=seed, jobs=jobs, progress=log)
-    val = build_cache(dataset, calibration, cache_dir, "val", looks=1, seed=seed, jobs=jobs, progress=log)
+    train = build_cache(dataset, calibration, cache_dir, "train", looks=looks, seed=seed, jobs=jobs, progress=log,
+                        renderer=renderer)
+    val = build_cache(dataset, calibration, cache_dir, "val", looks=1, seed=seed, jobs=jobs, progress=log,
+                      renderer=renderer)
     log("loading the train renders into memory")
     train_images = np.ascontiguousarray(train.images)
     val_indices = np.arange(0, len(val), val_stride)
@@ -261,7 +263,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         "data": {
             "dataset_manifest_sha256": file_digest(Path(dataset) / "manifest.json"),
             "train_clips": train.clips, "val_clips": val.clips,
-            "train_renders": len(train), "val_frames": len(val_indices), "looks": looks,
+            "train_renders": len(train), "val_frames": len(val_indices), "looks": looks, "renderer": renderer,
             "calibration": Path(calibration).name, "calibration_sha256": file_digest(calibration),
             "mocap_sources": sorted({c["source"] for c in dataset_manifest["clips"] if c["split"] in ("train", "val")}),
         },
@@ -299,6 +301,8 @@ def add_train_estimator_command(commands):
     parser.add_argument("--jobs", type=int, default=2, help="render processes (default 2)")
     parser.add_argument("--config", help='network config as JSON, e.g. \'{"widths": [32, 64, 128, 256]}\'')
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --cache")
+    parser.add_argument("--renderer", choices=RENDERERS, default="capsules",
+                        help="training renders: capsule bodies (the shipped model's) or anny meshes")
     parser.set_defaults(run=_run_train_estimator)
 
 
@@ -320,7 +324,7 @@ def _run_train_estimator(args):
     metadata = train_estimator(args.data, calibration, args.out, args.cache, steps=args.steps, batch=args.batch,
                                lr=args.lr, distance_weight=args.distance_weight, looks=args.looks,
                                val_every=args.val_every, seed=args.seed, threads=args.threads, jobs=args.jobs,
-                               resume=args.resume, config=config)
+                               resume=args.resume, config=config, renderer=args.renderer)
     v = metadata["validation"]
     print(json.dumps({"out": str(Path(args.out) / "estimator.pt"), "file_bytes": metadata["file_bytes"],
                       "seconds": metadata["training"]["seconds"], "error_2d_px": round(v["error_2d_px"], 2),

@@ -44,7 +44,8 @@ def test_bench_writes_its_figures(tmp_path):
                  "--latency-runs", 1, timeout=900)  # a deadline for a busy machine, not a speed test
     assert result.returncode == 0, result.stderr
     figures = json.loads((tmp_path / "bench.json").read_text())
-    assert figures["renderer_fps"] > 0 and figures["prior_window_ms"] > 0
+    assert figures["renderer_fps"] > 0 and figures["capsule_renderer_fps"] > 0 and figures["prior_window_ms"] > 0
+    assert figures["renderer"]["frames"] == 25 and figures["renderer"]["repeats"] == 3
     backends = figures["estimator_fps_by_backend"]
     assert figures["estimator_fps"] == backends["torch_fused_channels_last"] > 0
     assert backends["onnxruntime"] > 0 and backends["torch_plain_eval"] > 0

@@ -132,6 +132,27 @@ def test_cache_is_rendered_anew_when_its_inputs_change(tiny_dataset, tmp_path):
     assert first.images.shape == (12, 256, 256, 3) and first.labels["local"].shape == (12, 15, 3)
 
 
+def test_mesh_renders_train_and_label_the_drawn_body(tiny_dataset, tmp_path, capsys):
+    """The anny-mesh cache: labels are the drawn body's joints (not the mocap's), consistent with
+    the camera; a short run on it trains and records the renderer."""
+    logs = []
+    mesh = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "cache", "val", jobs=1,
+                       progress=logs.append, renderer="mesh")
+    capsules = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "capsules", "val", jobs=1,
+                           progress=logs.append)
+    camera = FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
+    np.testing.assert_allclose(mesh.labels["joints_2d"], camera.project(mesh.labels["local"]), atol=1e-6)
+    np.testing.assert_allclose(mesh.labels["distances"], np.linalg.norm(mesh.labels["local"], axis=2), atol=1e-6)
+    offset = np.linalg.norm(mesh.labels["local"] - capsules.labels["local"], axis=2)
+    assert 0.0 < np.median(offset) < 0.25  # another body in the same pose, seen from its own head
+    assert mesh.images.shape == (12, 256, 256, 3) and mesh.images.std() > 10
+    out = tmp_path / "model"
+    assert main(["train-estimator", "--data", str(tiny_dataset), "--out", str(out), "--cache", str(tmp_path / "cache"),
+                 "--steps", "1", "--batch", "4", "--looks", "1", "--val-every", "1", "--threads", "1", "--jobs", "1",
+                 "--renderer", "mesh", "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 0
+    assert json.loads((out / "estimator.json").read_text())["data"]["renderer"] == "mesh"
+
+
 def test_bad_input_is_one_line(tmp_path, capsys):
     assert main(["train-estimator", "--data", str(tmp_path), "--out", str(tmp_path / "m")]) == 2
     err = capsys.readouterr().err

@@ -68,6 +68,7 @@ class RenderedFrame:
     heatmaps: np.ndarray        # (15, 64, 64) float32, zeros for joints outside the image circle
     distances: np.ndarray       # (15,) metres, camera to joint
     size: object
+    local_joints: np.ndarray = None  # (15, 3) the drawn body's joints, camera frame (mesh renderer)
 
     @property
     def body_mask(self):
@@ -93,6 +94,24 @@ class _Frame:
     body: object
     appearance: Appearance
     world_from_camera: np.ndarray
+
+
+def pixel_grid_of(camera, crop, size):
+    """The output grid of ``size`` ("full" or a crop side): which pixels are inside the image
+    circle, their rays and the angle each spans."""
+    if size == "full":
+        u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+        uv, scale = np.stack([u, v], axis=-1), 1.0
+    else:
+        uv, scale = crop.grid_centres(size), crop.crop_size / size
+    inside = camera.inside_circle(uv)
+    radius = np.hypot(uv[..., 0] - camera.cx, uv[..., 1] - camera.cy)
+    rays = camera.rays(uv[inside])
+    # The angle one output pixel spans, from the rays one pixel step away (radially and
+    # tangentially the fisheye differs by < 15 %; the mean is close enough for texture filtering).
+    steps = [camera.rays(uv[inside] + offset) for offset in ((scale, 0.0), (0.0, scale))]
+    spread = np.mean([np.arccos(np.clip(np.sum(rays * s, axis=1), -1.0, 1.0)) for s in steps], axis=0)
+    return _PixelGrid(inside.shape, inside, rays, spread, radius / camera.image_circle_radius, scale)
 
 
 def _check_joints(local_joints):
@@ -149,21 +168,7 @@ class FisheyeRenderer:
         are inside the image circle and their rays."""
         key = self._size_key(size)
         if key not in self._grids:
-            if key == "full":
-                u, v = np.meshgrid(np.arange(self.camera.width, dtype=np.float64),
-                                   np.arange(self.camera.height, dtype=np.float64))
-                uv, scale = np.stack([u, v], axis=-1), 1.0
-            else:
-                uv, scale = self.crop.grid_centres(key), self.crop.crop_size / key
-            inside = self.camera.inside_circle(uv)
-            radius = np.hypot(uv[..., 0] - self.camera.cx, uv[..., 1] - self.camera.cy)
-            rays = self.camera.rays(uv[inside])
-            # The angle one output pixel spans, from the rays one pixel step away (radially and
-            # tangentially the fisheye differs by < 15 %; the mean is close enough for texture filtering).
-            steps = [self.camera.rays(uv[inside] + offset) for offset in ((scale, 0.0), (0.0, scale))]
-            spread = np.mean([np.arccos(np.clip(np.sum(rays * s, axis=1), -1.0, 1.0)) for s in steps], axis=0)
-            self._grids[key] = _PixelGrid(inside.shape, inside, rays, spread,
-                                          radius / self.camera.image_circle_radius, scale)
+            self._grids[key] = pixel_grid_of(self.camera, self.crop, key)
         return self._grids[key]
 
     def _size_key(self, size):

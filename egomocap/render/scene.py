@@ -254,6 +254,8 @@ class CameraEffects:
     noise_sigma: float
     blur_sigma_px: float
     jpeg_quality: int
+    motion_blur_px: float = 0.0      # length of a straight smear (fisheye pixels), 0 for none
+    motion_blur_angle: float = 0.0   # its direction in the image, radians
 
     @classmethod
     def sample(cls, rng):
@@ -333,11 +335,25 @@ def develop(radiance, inside, radius_fraction, effects, rng, pixel_scale):
     sigma = effects.blur_sigma_px / pixel_scale
     if sigma > 0.2:
         image = cv2.GaussianBlur(image, (0, 0), sigma)
+    smear = effects.motion_blur_px / pixel_scale
+    if smear >= 1.5:
+        image = cv2.filter2D(image, -1, _line_kernel(smear, effects.motion_blur_angle))
     if effects.jpeg_quality:
         ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, effects.jpeg_quality])
         image = cv2.imdecode(encoded, cv2.IMREAD_UNCHANGED)
     image[~inside] = 0
     return image
+
+
+def _line_kernel(length, angle):
+    """A normalised kernel that smears along a line ``length`` pixels long at ``angle``."""
+    side = int(np.ceil(length)) | 1
+    kernel = np.zeros((side, side), np.float32)
+    centre, half = side // 2, (length - 1.0) / 2.0
+    dx, dy = np.cos(angle) * half, np.sin(angle) * half
+    cv2.line(kernel, (round(centre - dx), round(centre - dy)), (round(centre + dx), round(centre + dy)), 1.0, 1,
+             cv2.LINE_AA)
+    return kernel / kernel.sum()
 
 
 def standing_world_from_camera(local_joints, position_xy=(0.0, 0.0), heading=0.0, clearance=0.03):

@@ -1,0 +1,221 @@
+"""Render the wearer's anny mesh as the head-mounted fisheye camera sees it (estimator v2's data).
+
+Per frame: the posed mesh (:mod:`.anny_body`) goes into the camera frame; every vertex is
+projected through the lens (OCamCalib ``world2cam``); triangles facing the camera and inside the
+lens's field are z-buffered flat between their projected corners (:mod:`.raster`). The room,
+its furniture and the floor are ray-cast per pixel (planes and boxes are exact and cheap), and
+the mesh is drawn over them where it is nearer. Lighting is a directional light plus a
+hemispherical ambient term, Gouraud-shaded on the body; the body's shadow on the floor is the mesh
+projected along the light onto z = 0. The camera's imperfections (exposure, white balance,
+vignetting, motion blur, noise, JPEG) come last (:func:`.scene.develop`).
+
+Labels come from the posed body (:class:`~.anny_body.PosedBody`): ``local_joints`` are its joints
+in the camera frame, ``joints_2d`` their projections. A joint is ``visible`` when it projects
+inside the image circle and the surface the z-buffer holds at its pixel is no nearer than the
+joint less the flesh around it (``JOINT_FLESH_M``), or belongs to one of the joint's own parts at
+most ``OWN_PART_MARGIN`` in front of it (an elbow seen over its upper arm shows on that arm).
+"""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ego_msgs_py.crop import MO2CAP2_CROP
+from ego_msgs_py.fisheye import FisheyeCamera
+from ego_msgs_py.skeleton import JOINT_NAMES, NUM_JOINTS
+from ego_msgs_py.transforms import invert_transform
+
+from .anny_body import AnnyBody, BodyShape
+from .body import PART_BACKGROUND, PART_FLOOR, PART_ID
+from .looks import MeshLook
+from .raster import cover, rasterise, vertex_normals
+from .raycast import ray_room
+from .renderer import HEATMAP_SIGMA_CELLS, RenderedFrame, pixel_grid_of
+from .scene import develop, room_normals
+
+# Half the thickness of the flesh around each joint (metres): a surface this much nearer than
+# the joint along its ray is the joint's own skin, not an occluder.
+JOINT_FLESH_M = {"Neck": 0.07, "R_shoulder": 0.06, "L_shoulder": 0.06, "R_elbow": 0.045, "L_elbow": 0.045,
+                 "R_wrist": 0.035, "L_wrist": 0.035, "R_hip": 0.10, "L_hip": 0.10, "R_knee": 0.06,
+                 "L_knee": 0.06, "R_ankle": 0.045, "L_ankle": 0.045, "R_foot": 0.035, "L_foot": 0.035}
+VISIBILITY_TOLERANCE = 0.02
+OWN_PART_MARGIN = 0.10
+_OWN_PARTS = {
+    "Neck": ("neck", "torso", "head"),
+    **{f"{s}_shoulder": ("torso", f"{s}_upper_arm") for s in "RL"},
+    **{f"{s}_elbow": (f"{s}_upper_arm", f"{s}_forearm") for s in "RL"},
+    **{f"{s}_wrist": (f"{s}_forearm", f"{s}_hand") for s in "RL"},
+    **{f"{s}_hip": ("torso", f"{s}_thigh") for s in "RL"},
+    **{f"{s}_knee": (f"{s}_thigh", f"{s}_shin") for s in "RL"},
+    **{f"{s}_ankle": (f"{s}_shin", f"{s}_foot") for s in "RL"},
+    **{f"{s}_foot": (f"{s}_foot",) for s in "RL"},
+}
+OWN_PART_IDS = [np.array([PART_ID[p] for p in _OWN_PARTS[name]]) for name in JOINT_NAMES]
+FLESH = np.array([JOINT_FLESH_M[name] for name in JOINT_NAMES])
+NEAREST_VERTEX_M = 0.02  # vertices nearer the lens than this (none on a worn rig) are not drawn
+
+
+@dataclass
+class ShadingBuffers:
+    """What the background pass leaves for the mesh pass, per output pixel (H, W)."""
+
+    depth: np.ndarray        # float32 metres, inf outside the circle
+    radiance: np.ndarray     # (H, W, 3) float32 linear
+    shadowed: np.ndarray     # (H, W, 3) float32: the radiance without the directional light
+    part: np.ndarray         # uint8
+
+
+class MeshRenderer:
+    """Renders anny bodies for one calibrated fisheye camera; caches each output grid's rays."""
+
+    def __init__(self, camera, crop=MO2CAP2_CROP, heatmap_sigma_cells=HEATMAP_SIGMA_CELLS):
+        if (camera.width, camera.height) != (crop.image_width, crop.image_height):
+            raise ValueError(
+                f"calibration {camera.name or '<unnamed>'} is {camera.width}x{camera.height} px; the crop "
+                f"and heatmaps need a {crop.image_width}x{crop.image_height} image")
+        self.camera, self.crop, self.heatmap_sigma_cells = camera, crop, heatmap_sigma_cells
+        self._grids = {}
+
+    @classmethod
+    def from_file(cls, path, **kwargs):
+        return cls(FisheyeCamera.from_file(path), **kwargs)
+
+    def pixel_grid(self, size):
+        key = "full" if size == "full" else int(size)
+        if key not in self._grids:
+            self._grids[key] = pixel_grid_of(self.camera, self.crop, key)
+        return self._grids[key]
+
+    def _to_image(self, uv, size):
+        return uv if size == "full" else self.crop.fisheye_to_grid(uv, size)
+
+    def render(self, body, vertices, joints, world_from_camera, look, rng=0, size=256):
+        """One frame of ``body`` (:class:`AnnyBody`) posed as ``vertices`` (V, 3) and ``joints``
+        (15, 3), world frame, seen from ``world_from_camera`` (4, 4), in ``look``
+        (:class:`~.looks.MeshLook`). ``rng``: seed or Generator of the sensor noise."""
+        rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        grid = self.pixel_grid(size)
+        camera_from_world = invert_transform(world_from_camera)
+        rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
+        buffers = self._background(grid, rotation, origin, look)
+
+        mesh_vertices, faces, face_part, albedo = look.mesh(body, vertices, joints)
+        local = mesh_vertices @ camera_from_world[:3, :3].T + camera_from_world[:3, 3]
+        xy, drawable = self._project(local, size)
+        corners = local[faces]
+        facing = np.einsum("fi,fi->f", np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]),
+                           corners[:, 0]) < 0.0
+        face_ok = facing & drawable[faces].all(axis=1)
+
+        normals = vertex_normals(local.astype(np.float64), faces)
+        light = rotation.T @ look.lighting.direction
+        radiance = look.lighting.shade(albedo, normals, light, rotation.T @ np.array([0.0, 0.0, 1.0]),
+                                       np.ones(len(albedo))).astype(np.float32)
+        if look.lighting.shadows:
+            self._cast_shadow(mesh_vertices, faces, camera_from_world, look.lighting.direction, size, buffers)
+        rasterise(xy, np.linalg.norm(local, axis=1), faces, face_ok, radiance, face_part, buffers.depth,
+                  buffers.radiance, buffers.part)
+
+        image = develop(buffers.radiance, grid.inside, grid.radius_fraction, look.effects, rng, grid.pixel_scale)
+        joints_local = joints @ camera_from_world[:3, :3].T + camera_from_world[:3, 3]
+        joints_2d, visible, in_circle = self._joint_labels(joints_local, buffers, size)
+        heatmaps = self.crop.gaussian_heatmaps(joints_2d, self.heatmap_sigma_cells, valid=in_circle)
+        part = buffers.part.copy()
+        part[~grid.inside] = 0
+        return RenderedFrame(image, part, buffers.depth, joints_2d, visible, heatmaps,
+                             np.linalg.norm(joints_local, axis=1), "full" if size == "full" else int(size),
+                             local_joints=joints_local)
+
+    def _project(self, local, size):
+        """Image pixels (V, 2) float64 of camera-frame points and whether each is drawable."""
+        uv, valid = self.camera.project(local, return_mask=True)
+        valid &= np.linalg.norm(local, axis=1) > NEAREST_VERTEX_M
+        return np.ascontiguousarray(self._to_image(uv, size)), valid
+
+    def _background(self, grid, rotation, origin, look):
+        """Ray-cast the room and furniture for every pixel inside the circle."""
+        rays = grid.rays
+        world_rays = rays @ rotation.T
+        room = look.appearance.room
+        distance, face = ray_room(origin, world_rays, room.low, room.high)
+        points = origin + world_rays * distance[:, None]
+        normals = room_normals(np.maximum(face, 0))
+        footprint = distance * grid.spread
+        slant = np.maximum(np.abs(np.sum(normals * world_rays, axis=1)), 0.2)
+        albedo = look.appearance.room_albedo(face, points, footprint / slant)
+        part = np.where(face == 4, PART_FLOOR, PART_BACKGROUND).astype(np.uint8)
+        look.furniture.draw(origin, world_rays, distance, points, normals, albedo, part, footprint)
+        lighting = look.lighting
+        unlit = lighting.shade(albedo, normals, lighting.direction, np.array([0.0, 0.0, 1.0]), np.zeros(len(albedo)))
+        diffuse = np.clip(normals @ lighting.direction, 0.0, None) * (1.0 - lighting.ambient)
+        lit = unlit + albedo * diffuse[:, None] * lighting.colour  # Lighting.shade with the light on
+        height, width = grid.shape
+        buffers = ShadingBuffers(np.full((height, width), np.inf, np.float32), np.zeros((height, width, 3), np.float32),
+                                 np.zeros((height, width, 3), np.float32), np.zeros((height, width), np.uint8))
+        buffers.depth[grid.inside] = distance
+        buffers.radiance[grid.inside] = lit
+        buffers.shadowed[grid.inside] = unlit
+        buffers.part[grid.inside] = part
+        return buffers
+
+    def _cast_shadow(self, vertices, faces, camera_from_world, light_direction, size, buffers):
+        """Darken the floor where the mesh, projected along the light onto z = 0, covers it."""
+        if light_direction[2] <= 0.05:
+            return
+        above = vertices[:, 2] > 0.0
+        on_floor = vertices - (np.maximum(vertices[:, 2], 0.0) / light_direction[2])[:, None] * light_direction
+        local = on_floor @ camera_from_world[:3, :3].T + camera_from_world[:3, 3]
+        xy, valid = self._project(local, size)
+        face_ok = (valid & above)[faces].all(axis=1)
+        mask = np.zeros(buffers.part.shape, dtype=np.bool_)
+        cover(xy, faces, face_ok, mask)
+        shade = mask & (buffers.part == PART_FLOOR)
+        buffers.radiance[shade] = buffers.shadowed[shade]
+
+    def _joint_labels(self, joints_local, buffers, size):
+        joints_2d, projects = self.camera.project(joints_local, return_mask=True)
+        in_circle = projects & self.camera.inside_circle(joints_2d)
+        height, width = buffers.depth.shape
+        xy = np.rint(self._to_image(joints_2d, size)).astype(np.int64)
+        x, y = np.clip(xy[:, 0], 0, width - 1), np.clip(xy[:, 1], 0, height - 1)
+        surface, part = buffers.depth[y, x], buffers.part[y, x]
+        distance = np.linalg.norm(joints_local, axis=1)
+        own = np.array([part[j] in OWN_PART_IDS[j] for j in range(NUM_JOINTS)])
+        visible = in_circle & ((surface >= distance - FLESH - VISIBILITY_TOLERANCE)
+                               | (own & (surface >= distance - OWN_PART_MARGIN)))
+        return joints_2d, visible, in_circle
+
+
+def benchmark_mesh_renderer(camera, dataset_clip, frames=25, size=256, seed=0, repeats=3):
+    """``renderer_fps``: frames per second on one core of rendering a chunk of ``frames`` frames
+    of an ``egomocap dataset`` clip as training does (its look drawn once, then its poses in one
+    batch, then each frame: project, raster, shade, shadow, effects), all of it timed. The median
+    of ``repeats`` chunks after one warm-up chunk (numba's compile is cached on disk). Returns
+    {"frames", "repeats", "median_ms", "frames_per_second"}: per frame."""
+    import torch
+
+    camera = camera if isinstance(camera, FisheyeCamera) else FisheyeCamera.from_file(camera)
+    renderer = MeshRenderer(camera)
+    rng = np.random.default_rng(seed)
+    with np.load(dataset_clip) as data:
+        joints, cam_to_world = data["global"][:frames], data["cam_to_world"][:frames]
+        world_from_head = cam_to_world @ invert_transform(data["camera_from_head"])
+    body = AnnyBody(BodyShape.sample(rng))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        times = []
+        for _ in range(repeats + 1):
+            start = time.perf_counter()
+            look = MeshLook.sample(rng, body, cam_to_world[:, :3, 3])
+            posed = body.pose(joints, world_from_head)
+            for t in range(len(joints)):
+                renderer.render(body, posed.vertices[t], posed.joints[t], posed.world_from_camera[t], look, rng, size)
+            times.append((time.perf_counter() - start) / len(joints))
+    finally:
+        torch.set_num_threads(threads)
+    median = float(np.median(times[1:]))
+    return {"frames": len(joints), "repeats": repeats, "median_ms": round(1000.0 * median, 2),
+            "frames_per_second": round(1.0 / median, 1)}
+
