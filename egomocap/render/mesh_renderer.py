@@ -4,7 +4,8 @@ Per frame: the posed mesh (:mod:`.anny_body`) goes into the camera frame; every 
 projected through the lens (OCamCalib ``world2cam``); triangles facing the camera and inside the
 lens's field are z-buffered flat between their projected corners (:mod:`.raster`). The room,
 its furniture and the floor are ray-cast per pixel (planes and boxes are exact and cheap), and
-the mesh is drawn over them where it is nearer. Lighting is a directional light plus a
+the mesh is drawn over them where it is nearer (the room on a grid half as fine as a crop, upsampled:
+it is the out-of-focus, textured part of the picture, and its texturing the costliest step). Lighting is a directional light plus a
 hemispherical ambient term, Gouraud-shaded on the body; the body's shadow on the floor is the mesh
 projected along the light onto z = 0. The camera's imperfections (exposure, white balance,
 vignetting, motion blur, noise, JPEG) come last (:func:`.scene.develop`).
@@ -19,6 +20,7 @@ most ``OWN_PART_MARGIN`` in front of it (an elbow seen over its upper arm shows 
 import time
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ego_msgs_py.crop import MO2CAP2_CROP
@@ -54,6 +56,7 @@ _OWN_PARTS = {
 OWN_PART_IDS = [np.array([PART_ID[p] for p in _OWN_PARTS[name]]) for name in JOINT_NAMES]
 FLESH = np.array([JOINT_FLESH_M[name] for name in JOINT_NAMES])
 NEAREST_VERTEX_M = 0.02  # vertices nearer the lens than this (none on a worn rig) are not drawn
+BACKGROUND_SCALE = 2     # the room is ray-cast on a grid this much coarser than a crop
 
 
 @dataclass
@@ -98,7 +101,7 @@ class MeshRenderer:
         grid = self.pixel_grid(size)
         camera_from_world = invert_transform(world_from_camera)
         rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
-        buffers = self._background(grid, rotation, origin, look)
+        buffers = self._background(size, rotation, origin, look)
 
         mesh_vertices, faces, face_part, albedo = look.mesh(body, vertices, joints)
         local = mesh_vertices @ camera_from_world[:3, :3].T + camera_from_world[:3, 3]
@@ -133,15 +136,20 @@ class MeshRenderer:
         valid &= np.linalg.norm(local, axis=1) > NEAREST_VERTEX_M
         return np.ascontiguousarray(self._to_image(uv, size)), valid
 
-    def _background(self, grid, rotation, origin, look):
-        """Ray-cast the room and furniture for every pixel inside the circle."""
-        rays = grid.rays
+    def _background(self, size, rotation, origin, look):
+        """Ray-cast the room and furniture for the pixels inside the circle, on a grid
+        ``BACKGROUND_SCALE`` times coarser than the output for crops (then upsampled: the room
+        is the textured, out-of-focus part of the picture, and its texturing the costliest step)."""
+        grid = coarse = self.pixel_grid(size)
+        if size != "full" and size % BACKGROUND_SCALE == 0 and self.crop.crop_size % (size // BACKGROUND_SCALE) == 0:
+            coarse = self.pixel_grid(size // BACKGROUND_SCALE)
+        rays = coarse.rays
         world_rays = rays @ rotation.T
         room = look.appearance.room
         distance, face = ray_room(origin, world_rays, room.low, room.high)
         points = origin + world_rays * distance[:, None]
         normals = room_normals(np.maximum(face, 0))
-        footprint = distance * grid.spread
+        footprint = distance * coarse.spread
         slant = np.maximum(np.abs(np.sum(normals * world_rays, axis=1)), 0.2)
         albedo = look.appearance.room_albedo(face, points, footprint / slant)
         part = np.where(face == 4, PART_FLOOR, PART_BACKGROUND).astype(np.uint8)
@@ -150,14 +158,23 @@ class MeshRenderer:
         unlit = lighting.shade(albedo, normals, lighting.direction, np.array([0.0, 0.0, 1.0]), np.zeros(len(albedo)))
         diffuse = np.clip(normals @ lighting.direction, 0.0, None) * (1.0 - lighting.ambient)
         lit = unlit + albedo * diffuse[:, None] * lighting.colour  # Lighting.shade with the light on
-        height, width = grid.shape
+        height, width = coarse.shape
         buffers = ShadingBuffers(np.full((height, width), np.inf, np.float32), np.zeros((height, width, 3), np.float32),
                                  np.zeros((height, width, 3), np.float32), np.zeros((height, width), np.uint8))
-        buffers.depth[grid.inside] = distance
-        buffers.radiance[grid.inside] = lit
-        buffers.shadowed[grid.inside] = unlit
-        buffers.part[grid.inside] = part
-        return buffers
+        buffers.depth[coarse.inside] = distance
+        buffers.radiance[coarse.inside] = lit
+        buffers.shadowed[coarse.inside] = unlit
+        buffers.part[coarse.inside] = part
+        if coarse is grid:
+            return buffers
+        shape = grid.shape[::-1]
+        fine = ShadingBuffers(cv2.resize(buffers.depth, shape, interpolation=cv2.INTER_NEAREST),
+                              cv2.resize(buffers.radiance, shape, interpolation=cv2.INTER_LINEAR),
+                              cv2.resize(buffers.shadowed, shape, interpolation=cv2.INTER_LINEAR),
+                              cv2.resize(buffers.part, shape, interpolation=cv2.INTER_NEAREST))
+        outside = ~grid.inside
+        fine.depth[outside], fine.radiance[outside], fine.shadowed[outside], fine.part[outside] = np.inf, 0.0, 0.0, 0
+        return fine
 
     def _cast_shadow(self, vertices, faces, camera_from_world, light_direction, size, buffers):
         """Darken the floor where the mesh, projected along the light onto z = 0, covers it."""
