@@ -17,6 +17,19 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
+def _triangle(xy, a, b, c, height, width):
+    """Corners of triangle (a, b, c), 1 / its signed doubled area, and the pixel rows and columns
+    its bounding box spans inside the image (empty, low > high, for a degenerate triangle)."""
+    xa, ya, xb, yb, xc, yc = xy[a, 0], xy[a, 1], xy[b, 0], xy[b, 1], xy[c, 0], xy[c, 1]
+    area = (xb - xa) * (yc - ya) - (xc - xa) * (yb - ya)
+    if area == 0.0:
+        return xa, ya, xb, yb, xc, yc, 0.0, 1, 0, 1, 0
+    return (xa, ya, xb, yb, xc, yc, 1.0 / area,
+            max(int(np.ceil(min(xa, xb, xc))), 0), min(int(np.floor(max(xa, xb, xc))), width - 1),
+            max(int(np.ceil(min(ya, yb, yc))), 0), min(int(np.floor(max(ya, yb, yc))), height - 1))
+
+
+@njit(cache=True, nogil=True)
 def rasterise(xy, depth, faces, face_ok, attributes, face_label, zbuffer, out_attributes, out_label):
     """Draw triangles into the buffers, in place.
 
@@ -34,17 +47,9 @@ def rasterise(xy, depth, faces, face_ok, attributes, face_label, zbuffer, out_at
         if not face_ok[f]:
             continue
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        xa, ya, xb, yb, xc, yc = xy[a, 0], xy[a, 1], xy[b, 0], xy[b, 1], xy[c, 0], xy[c, 1]
-        area = (xb - xa) * (yc - ya) - (xc - xa) * (yb - ya)
-        if area == 0.0:
-            continue
-        x_low = max(int(np.ceil(min(xa, xb, xc))), 0)
-        x_high = min(int(np.floor(max(xa, xb, xc))), width - 1)
-        y_low = max(int(np.ceil(min(ya, yb, yc))), 0)
-        y_high = min(int(np.floor(max(ya, yb, yc))), height - 1)
+        xa, ya, xb, yb, xc, yc, inverse, x_low, x_high, y_low, y_high = _triangle(xy, a, b, c, height, width)
         if x_low > x_high or y_low > y_high:
             continue
-        inverse = 1.0 / area
         da, db, dc = depth[a], depth[b], depth[c]
         for y in range(y_low, y_high + 1):
             for x in range(x_low, x_high + 1):
@@ -76,15 +81,7 @@ def cover(xy, faces, face_ok, mask):
         if not face_ok[f]:
             continue
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        xa, ya, xb, yb, xc, yc = xy[a, 0], xy[a, 1], xy[b, 0], xy[b, 1], xy[c, 0], xy[c, 1]
-        area = (xb - xa) * (yc - ya) - (xc - xa) * (yb - ya)
-        if area == 0.0:
-            continue
-        x_low = max(int(np.ceil(min(xa, xb, xc))), 0)
-        x_high = min(int(np.floor(max(xa, xb, xc))), width - 1)
-        y_low = max(int(np.ceil(min(ya, yb, yc))), 0)
-        y_high = min(int(np.floor(max(ya, yb, yc))), height - 1)
-        inverse = 1.0 / area
+        xa, ya, xb, yb, xc, yc, inverse, x_low, x_high, y_low, y_high = _triangle(xy, a, b, c, height, width)
         for y in range(y_low, y_high + 1):
             for x in range(x_low, x_high + 1):
                 if mask[y, x]:
