@@ -71,8 +71,8 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
         cache = build_cache(dataset, calibration, Path(cache_dir) / name, "val", looks=1, jobs=jobs, progress=progress,
                             renderer=renderer)
         everything = np.arange(len(cache))
-        local, uv = predict(estimator, cache, everything)
-        figures = validation_figures(local, uv, cache.labels, everything, estimator.crop)
+        local, uv, confidence = predict(estimator, cache, everything)
+        figures = validation_figures(local, uv, cache.labels, everything, estimator.crop, confidence)
         report["calibrations"][name] = figures
         progress(f"{name}: " + ", ".join(f"{label} {fmt.format(figures[key])}" for key, label, fmt in TABLE_KEYS[:4]))
         if indices is None:  # the same frames in every row: spread over the clips, bodies in view
@@ -91,6 +91,14 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
     for name, figures in report["calibrations"].items():
         lines.append(f"| {name} | " + " | ".join("–" if figures[key] is None else fmt.format(figures[key])
                                                for key, _, fmt in TABLE_KEYS) + " |")
+    groups = list(next(iter(report["calibrations"].values()))["confidence_rank_correlation"])
+    lines += ["", "Rank correlation (Spearman) of each joint's heatmap confidence with its 2D error, and with "
+              "its 3D error: negative when a confident joint is a good one", "",
+              "| calibration | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
+    for name, figures in report["calibrations"].items():
+        cells = [figures["confidence_rank_correlation"][g] for g in groups]
+        lines.append(f"| {name} | " + " | ".join(
+            " / ".join("–" if v is None else f"{v:+.2f}" for v in (c["error_2d"], c["error_3d"])) for c in cells) + " |")
     (out / "ESTIMATOR.md").write_text("\n".join(lines) + "\n")
     return report
 

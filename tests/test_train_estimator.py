@@ -66,6 +66,25 @@ def test_validation_figures_on_known_errors(camera):
     assert figures["error_2d_px"] == pytest.approx(50.0) and figures["pck_5_percent"] == 1.0
     assert figures["mpjpe_mm"] == pytest.approx(20.0) and figures["pa_mpjpe_mm"] < 1e-6
     assert figures["error_2d_px_visible"] == pytest.approx(50.0) and figures["error_2d_px_hidden"] is None
+    assert "confidence_rank_correlation" not in figures
+
+
+def test_confidence_rank_correlation_per_joint_group(camera):
+    """Confidence that falls as the error grows correlates -1; one that ignores it, near 0."""
+    rng = np.random.default_rng(2)
+    local = np.tile(np.array([[0.1, 0.4, 0.3]]), (40, 15, 1)) + rng.normal(0, 0.1, (40, 15, 3))
+    labels = {"joints_2d": camera.project(local), "local": local, "in_circle": np.ones((40, 15), bool),
+              "visible": np.ones((40, 15), bool)}
+    offset = rng.uniform(0.0, 0.1, (40, 15, 1))  # metres, and pixels to match
+    predicted = local + offset * [0.0, 0.0, 1.0]
+    uv = labels["joints_2d"] + offset * [300.0, 0.0]
+    honest = validation_figures(predicted, uv, labels, np.arange(40), confidence=1.0 - offset[..., 0])
+    for group, figures in honest["confidence_rank_correlation"].items():
+        assert figures["error_2d"] == pytest.approx(-1.0) and figures["error_3d"] == pytest.approx(-1.0), group
+    careless = validation_figures(predicted, uv, labels, np.arange(40), confidence=rng.uniform(size=(40, 15)))
+    assert abs(careless["confidence_rank_correlation"]["all"]["error_2d"]) < 0.15
+    assert set(honest["confidence_rank_correlation"]) == {"neck_shoulders", "elbows_wrists", "hips", "knees",
+                                                          "ankles_feet", "all"}
 
 
 @pytest.fixture(scope="module")
@@ -116,6 +135,8 @@ def test_short_training_run_writes_a_loadable_model_and_resumes(tiny_dataset, tm
     assert all(f["frames"] == 12 and 0 <= f["pck_5_percent"] <= 1 for f in figures.values())
     assert figures["mo2cap2_rig_fisheye"] != figures["egowholemocap_rig_01_12_fisheye"]  # other renders
     assert "| egowholemocap_rig_01_12_fisheye |" in (report / "ESTIMATOR.md").read_text()
+    assert "Rank correlation (Spearman)" in (report / "ESTIMATOR.md").read_text()
+    assert set(figures["mo2cap2_rig_fisheye"]["confidence_rank_correlation"]["ankles_feet"]) == {"error_2d", "error_3d"}
     picture = cv2.imread(str(report / "ESTIMATOR_val.png"))
     assert picture.shape[0] == 2 * (384 + 36) and picture.shape[1] == 6 * 384
 
