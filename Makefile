@@ -18,7 +18,7 @@ export FASTRTPS_DEFAULT_PROFILES_FILE := $(CURDIR)/egomocap/config/fastdds_local
 
 BODY_MODEL := $(VENV)/.body_model
 
-install: $(INSTALLED) $(BUILT) $(BODY_MODEL)
+install: $(INSTALLED) $(BODY_MODEL) $(BUILT)
 
 # One line per step; each step's full output goes to a log that is printed only when the step fails.
 INSTALL_LOG := $(VENV)/install.log
