@@ -93,9 +93,18 @@ def run_node(node_class, args=None):
 
     die_with_parent()  # a launcher that dies, however, takes its nodes with it
     answer_ctrl_c()
+    # Ctrl-C is held back while the node starts: a KeyboardInterrupt raised inside native code
+    # during construction (torch, rclpy's pybind11 layer) aborted the process once beside two busy
+    # loops (exit -6, "terminate called after throwing pybind11::error_already_set"). Threads
+    # started meanwhile inherit the block, so the held signal goes to the main thread, where its
+    # KeyboardInterrupt is raised at the unblock, in Python, and handled below.
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     rclpy.init(args=args)
     try:
-        node = node_class()
+        try:
+            node = node_class()
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     except ParameterError as err:
         print(f"{node_class.__name__}: error: {err}", file=sys.stderr)
         shut_down(rclpy)
