@@ -24,7 +24,6 @@ import hashlib
 import json
 import os
 import time
-import zlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -87,16 +86,16 @@ def _capsule_frames(renderer, sequence, chunk_name, start, stop, seed):
 
 def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed):
     """(frame, camera-frame label joints) of a chunk drawn as one anny body in one look."""
-    from ego_msgs_py.transforms import invert_transform
+    from ego_msgs_py.transforms import apply_transform, invert_transform
     from egomocap.render.anny_body import AnnyBody, BodyShape
+    from egomocap.render.cli import _name_seed
     from egomocap.render.looks import MeshLook
 
     cam_to_world = sequence["cam_to_world"][start:stop]
-    rng = np.random.default_rng([seed, zlib.crc32(chunk_name.encode())])
+    rng = np.random.default_rng([seed, _name_seed(chunk_name)])
     body = AnnyBody(BodyShape.sample(rng))
     look = MeshLook.sample(rng, body, cam_to_world[:, :3, 3])
-    world_joints = np.einsum("tij,tkj->tki", cam_to_world[:, :3, :3], sequence["local"][start:stop]) \
-        + cam_to_world[:, None, :3, 3]
+    world_joints = apply_transform(cam_to_world, sequence["local"][start:stop])
     posed = body.pose(world_joints, cam_to_world @ invert_transform(sequence["camera_from_head"]))
     for offset, index in enumerate(range(start, stop)):
         frame = renderer.render(body, posed.vertices[offset], posed.joints[offset], posed.world_from_camera[offset],

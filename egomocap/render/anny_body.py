@@ -190,7 +190,7 @@ class BodyShape:
         ``height_m`` tall: bisection on anny's height parameter."""
         phenotype = dict(phenotype or {})
         low, high = 0.0, 1.0
-        for _ in range(16):
+        for _ in range(10):  # 1 m of height over 2^10 steps: 1 mm
             phenotype["height"] = 0.5 * (low + high)
             if rest_height(phenotype) < height_m:
                 low = phenotype["height"]

@@ -206,7 +206,7 @@ class MeshRenderer:
 
 def benchmark_mesh_renderer(camera, dataset_clip, frames=25, size=256, seed=0, repeats=3):
     """``renderer_fps``: frames per second on one core of rendering a chunk of ``frames`` frames
-    of an ``egomocap dataset`` clip as training does (its look drawn once, then its poses in one
+    of an ``egomocap dataset`` clip as training does (its body and look drawn once, then its poses in one
     batch, then each frame: project, raster, shade, shadow, effects), all of it timed. The median
     of ``repeats`` chunks after one warm-up chunk (numba's compile is cached on disk). Returns
     {"frames", "repeats", "median_ms", "frames_per_second"}: per frame."""
@@ -218,13 +218,13 @@ def benchmark_mesh_renderer(camera, dataset_clip, frames=25, size=256, seed=0, r
     with np.load(dataset_clip) as data:
         joints, cam_to_world = data["global"][:frames], data["cam_to_world"][:frames]
         world_from_head = cam_to_world @ invert_transform(data["camera_from_head"])
-    body = AnnyBody(BodyShape.sample(rng))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         times = []
         for _ in range(repeats + 1):
             start = time.perf_counter()
+            body = AnnyBody(BodyShape.sample(rng))  # a new body per chunk, as training draws them
             look = MeshLook.sample(rng, body, cam_to_world[:, :3, 3])
             posed = body.pose(joints, world_from_head)
             for t in range(len(joints)):
