@@ -70,29 +70,57 @@ def test_colcon_installed_node_starts_with_its_params_file_and_stops_on_ctrl_c(p
 
 
 SLOW_STARTING_NODE = """
-import os, signal, sys, time
+import os, signal, sys, threading, time
 from rclpy.node import Node
 from ego_msgs_py.node_support import run_node
+
+# A thread started before the node, as torch's are: a Ctrl-C may be delivered to it.
+pool = threading.Thread(target=threading.Event().wait, daemon=True)
+pool.start()
 
 class SlowStart(Node):
     def __init__(self):
         super().__init__("slow_start")
         print("loading", flush=True)
-        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C lands while the node is still loading
-        time.sleep(5.0)
+        signal.pthread_kill(pool.ident, signal.SIGINT)  # Ctrl-C lands while the node is loading
+        time.sleep(1.0)
+        print("built", flush=True)
 
 sys.exit(run_node(SlowStart))
 """
 
 
-def test_ctrl_c_while_a_node_starts_is_a_clean_stop(processes, tmp_path):
-    """A node still loading (torch, priors) when Ctrl-C comes exits 0 without a traceback: CI
-    once saw the optimiser die of its SIGINT there (-2), from a KeyboardInterrupt re-raised."""
+def test_ctrl_c_while_a_node_starts_is_a_clean_stop_after_it_is_built(processes, tmp_path):
+    """A node still loading (torch, priors) when Ctrl-C comes is built undisturbed, then exits 0
+    without a traceback: a KeyboardInterrupt raised inside native code during construction
+    aborted the estimator (-6), and one re-raised killed the optimiser (-2)."""
     script = tmp_path / "slow_start.py"
     script.write_text(SLOW_STARTING_NODE)
     proc = processes.python(script)
     assert proc.wait(30) == 0, processes.output(proc)
-    assert "loading" in processes.output(proc)
+    assert "loading" in processes.output(proc) and "built" in processes.output(proc)
+    assert "Traceback" not in processes.output(proc)
+
+
+SLOW_IMPORTING_NODE = """
+import os, signal, time
+print("importing", flush=True)
+os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C lands while torch and rclpy are imported
+time.sleep(20.0)
+print("imported", flush=True)
+"""
+
+
+def test_ctrl_c_while_a_node_is_imported_stops_it_at_once(processes, tmp_path):
+    """The node executables import torch and rclpy first, seconds on a busy machine; a Ctrl-C
+    then ended them with a traceback and exit -2 (6 of 11 tries beside two busy loops)."""
+    (tmp_path / "slow_import.py").write_text(SLOW_IMPORTING_NODE)
+    entry = tmp_path / "entry.py"
+    entry.write_text(f"import sys\nsys.path.insert(0, {str(tmp_path)!r})\n"
+                     "from ego_msgs_py.lifetime import start_node\nstart_node('slow_import')\n")
+    proc = processes.python(entry)
+    assert proc.wait(15) == 0, processes.output(proc)  # at once: well before the 20 s import ends
+    assert "importing" in processes.output(proc) and "imported" not in processes.output(proc)
     assert "Traceback" not in processes.output(proc)
 
 

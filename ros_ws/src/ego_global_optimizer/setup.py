@@ -22,5 +22,5 @@ setup(
     description="Spatio-temporal optimisation of egocentric poses with learned motion priors and camera odometry, to world-frame skeletons",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
-    entry_points={"console_scripts": ["node = " + package_name + ".node:main"]},
+    entry_points={"console_scripts": ["node = " + package_name + ".entry_point:main"]},
 )

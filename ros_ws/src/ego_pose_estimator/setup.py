@@ -22,5 +22,5 @@ setup(
     description="Head-mounted fisheye images to 15 joint heatmaps and a local 3D pose (Mo2Cap2 convention)",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
-    entry_points={"console_scripts": ["node = " + package_name + ".node:main"]},
+    entry_points={"console_scripts": ["node = " + package_name + ".entry_point:main"]},
 )

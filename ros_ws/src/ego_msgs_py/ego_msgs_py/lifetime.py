@@ -12,6 +12,7 @@ that lives as long as they should (the main thread, as the launcher, demo and te
 """
 
 import ctypes
+import importlib
 import os
 import signal
 import sys
@@ -38,6 +39,30 @@ def answer_ctrl_c():
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+class DeferredCtrlC:
+    """From its construction until :meth:`release`, a Ctrl-C in this process is only recorded
+    (``pressed``); after it, the next one raises KeyboardInterrupt. A node is built under it.
+
+    A KeyboardInterrupt lands wherever the main thread runs Python next, and inside a callback
+    from native code during construction (torch, rclpy's pybind11 layer) it aborted the process
+    (exit -6, "terminate called after throwing pybind11::error_already_set", beside two busy
+    loops). Blocking SIGINT instead is not enough: a thread started before the block (torch's)
+    still receives it, and Python runs the handler in the main thread whatever its mask."""
+
+    def __init__(self):
+        self.pressed = False
+        if threading.current_thread() is threading.main_thread():
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+            signal.signal(signal.SIGINT, self._record)
+
+    def _record(self, signum, frame):
+        self.pressed = True
+
+    def release(self):
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def die_with_parent(signum=signal.SIGTERM):
     """If this process was started with :func:`child_environment`, receive ``signum`` when the
     parent ends; stop at once if it has already gone. Elsewhere than on Linux, nothing."""
@@ -49,3 +74,25 @@ def die_with_parent(signum=signal.SIGTERM):
         raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
     if os.getppid() != int(expected):
         os.kill(os.getpid(), signum)
+
+
+def start_node(module_name, args=None):
+    """The body of a node executable's entry point: import ``module_name`` (the node, with torch
+    and rclpy) and run its ``main``, which starts rclpy and builds the node.
+
+    Until rclpy starts, a Ctrl-C ends the process at once with status 0: there is nothing to clean
+    up yet, and a KeyboardInterrupt in those seconds of imports on a busy machine ended it with a
+    traceback and exit -2 (6 of 11 Ctrl-Cs 0.5-4 s after starting the optimiser beside two busy
+    loops). From rclpy's start until the node is built, it is deferred (node_support.run_node).
+    """
+    die_with_parent()
+    if threading.current_thread() is threading.main_thread():
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.signal(signal.SIGINT, _stop_at_once)
+    importlib.import_module(module_name).main(args)
+
+
+def _stop_at_once(signum, frame):
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)

@@ -89,38 +89,28 @@ def run_node(node_class, args=None):
     """
     import rclpy
 
-    from ego_msgs_py.lifetime import answer_ctrl_c, die_with_parent
+    from ego_msgs_py.lifetime import DeferredCtrlC, die_with_parent
 
     die_with_parent()  # a launcher that dies, however, takes its nodes with it
-    answer_ctrl_c()
-    # Ctrl-C is held back while the node starts: a KeyboardInterrupt raised inside native code
-    # during construction (torch, rclpy's pybind11 layer) aborted the process once beside two busy
-    # loops (exit -6, "terminate called after throwing pybind11::error_already_set"). Threads
-    # started meanwhile inherit the block, so the held signal goes to the main thread, where its
-    # KeyboardInterrupt is raised at the unblock, in Python, and handled below.
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    ctrl_c = DeferredCtrlC()  # a Ctrl-C while the node starts (loading a model, say) stops it after
     rclpy.init(args=args)
     try:
-        try:
-            node = node_class()
-        finally:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        node = node_class()
     except ParameterError as err:
         print(f"{node_class.__name__}: error: {err}", file=sys.stderr)
         shut_down(rclpy)
         return 2
-    except KeyboardInterrupt:  # Ctrl-C while the node was starting (loading a model, say)
-        shut_down(rclpy)
-        return 0
     except Exception:
-        # SIGTERM while starting shuts the context down, and whatever rcl call came next fails:
-        # a clean stop, not an error.
+        # SIGINT or SIGTERM while starting shuts the context down (rclpy's handler), and whatever
+        # rcl call came next fails: a clean stop, not an error.
         if rclpy.ok():
             raise
         shut_down(rclpy)
         return 0
     try:
-        rclpy.spin(node)
+        ctrl_c.release()
+        if not ctrl_c.pressed:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
