@@ -393,7 +393,8 @@ class MakeSummary:
                 f"{self.size_bytes / 1e6:.1f} MB, made in {self.seconds:.1f} s")
 
 
-def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", images="png", seed=0, model="shipped"):
+def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", images="png", seed=0, model="shipped",
+             renderer="capsules"):
     """Write the bag of one mocap clip (module docstring) to ``out``, which must not exist; the
     first ``max_frames`` frames (default all). Written under a temporary name and renamed when
     complete, so a failed make leaves nothing. Returns a :class:`MakeSummary`."""
@@ -421,8 +422,8 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
     camera = FisheyeCamera.from_file(calibration)
     crop = load_estimator(model, camera).crop
 
-    clip = egocentric_trajectory(mocap, seed, max_frames=max_frames)  # what `egomocap eval` starts from
-    local, cam_to_world, joints, slam = clip.local, clip.cam_to_world, clip.gt_global, clip.slam
+    clip = egocentric_trajectory(mocap, seed, max_frames=max_frames, renderer=renderer)  # as `egomocap eval`
+    local, joints, slam = clip.local, clip.gt_global, clip.slam
     image_topic, image_type = ((topics.IMAGE_COMPRESSED, "sensor_msgs/msg/CompressedImage") if images == "png"
                                else (topics.IMAGE_RAW, "sensor_msgs/msg/Image"))
 
@@ -446,7 +447,7 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
             # PNG encoding (OpenCV releases the GIL) of one batch overlaps the rendering of the next.
             with ThreadPoolExecutor(max_workers=2) as encoders:
                 pending = []
-                for start, crops in rendered_crops(camera, crop, local, cam_to_world, clip.name, seed):
+                for start, crops in rendered_crops(camera, crop, clip, seed):
                     encoded = [encoders.submit(_image_cdr, c, crop, images, BAG_T0_NS + (start + k) * FRAME_NS)
                                for k, c in enumerate(crops)]
                     for index, future in pending:
@@ -458,7 +459,7 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
             version, commit = _version()
             record = {"made_by": "egomocap bag make", "egomocap_version": version, "egomocap_commit": commit,
                       "clip": clip.name, "mocap": str(mocap.resolve()), "calibration": str(calibration.resolve()),
-                      "model": str(model), "seed": seed, "frames": len(local), "fps": FPS, "t0_ns": BAG_T0_NS,
+                      "model": str(model), "renderer": renderer, "seed": seed, "frames": len(local), "fps": FPS, "t0_ns": BAG_T0_NS,
                       "images": images, "image_topic": image_topic, "slam_tracked_frames": int(slam.tracked.sum())}
             writer.set_custom_data(METADATA_KEY, json.dumps(record))
             messages = sum(writer.counts.values())
@@ -815,6 +816,7 @@ def record_bag(out, topics, storage="sqlite3", duration=None, idle_stop=None, st
 # --------------------------------------------------------------------------------- commands
 
 def add_bag_commands(commands):
+    from egomocap.estimator_data import RENDERERS
     from egomocap.paths import default_calibration
 
     bag = commands.add_parser("bag", help="make a demo bag from mocap; play a bag into the graph; record topics")
@@ -833,6 +835,8 @@ def add_bag_commands(commands):
                       help="png: sensor_msgs/CompressedImage, lossless (default); raw: sensor_msgs/Image rgb8")
     make.add_argument("--seed", type=int, default=0, help="the eval's seed: scene, body look and SLAM noise")
     make.add_argument("--model", default="shipped", help="the estimator whose input crop the frames are rendered at")
+    make.add_argument("--renderer", choices=RENDERERS, default="capsules",
+                      help="capsule bodies on the mocap's skeleton, or an anny mesh posed from it (as `egomocap eval`)")
     make.set_defaults(run=_run_make)
 
     play = actions.add_parser("play", help="publish a bag's messages at their recorded timing")
@@ -871,7 +875,7 @@ def _run_make(args):
             raise ValueError(f"--seconds must be positive (got {args.seconds})")
         max_frames = max(1, int(round(args.seconds * FPS)))
     print(make_bag(args.mocap, args.out, args.calibration, max_frames, args.storage, args.images, args.seed,
-                   args.model).line())
+                   args.model, args.renderer).line())
 
 
 def _warn(line):

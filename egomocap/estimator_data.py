@@ -88,11 +88,11 @@ def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed):
     """(frame, camera-frame label joints) of a chunk drawn as one anny body in one look."""
     from ego_msgs_py.transforms import apply_transform, invert_transform
     from egomocap.render.anny_body import AnnyBody, BodyShape
-    from egomocap.render.cli import _name_seed
+    from egomocap.render.cli import name_seed
     from egomocap.render.looks import MeshLook
 
     cam_to_world = sequence["cam_to_world"][start:stop]
-    rng = np.random.default_rng([seed, _name_seed(chunk_name)])
+    rng = np.random.default_rng([seed, name_seed(chunk_name)])
     body = AnnyBody(BodyShape.sample(rng))
     look = MeshLook.sample(rng, body, cam_to_world[:, :3, 3])
     world_joints = apply_transform(cam_to_world, sequence["local"][start:stop])

@@ -118,41 +118,100 @@ class EgocentricTrajectory:
     cam_to_world: np.ndarray   # (T, 4, 4) true camera poses
     gt_global: np.ndarray      # (T, 15, 3) world
     slam: object               # SlamTrajectory: the simulated odometry of these frames
+    mesh: object = None        # MeshClip for the "mesh" renderer, None for "capsules"
 
 
-def egocentric_trajectory(path, seed=0, slam_noise=SlamNoise(), max_frames=None):
+# Frames posed at once: anny's posed meshes are 164 kB a frame.
+POSE_CHUNK = 200
+
+
+@dataclass
+class MeshClip:
+    """The anny body and look one clip is drawn with (one per clip and seed, as the capsule
+    scene's), and the mocap it is posed from."""
+
+    body: object               # egomocap.render.anny_body.AnnyBody
+    look: object               # egomocap.render.looks.MeshLook
+    mocap_joints: np.ndarray   # (T, 15, 3) world, the mocap's
+    world_from_head: np.ndarray  # (T, 4, 4) the mocap's head frames
+
+    def posed(self, start, stop):
+        return self.body.pose(self.mocap_joints[start:stop], self.world_from_head[start:stop])
+
+
+def egocentric_trajectory(path, seed=0, slam_noise=SlamNoise(), max_frames=None, renderer="capsules"):
     """One mocap file as the head-mounted camera and its SLAM see it: the first ``max_frames``
     frames (default all), then the seeded SLAM simulation of just those. The offline benchmark
-    and `egomocap bag make` both start here, so a live run on a bag sees the eval's inputs."""
+    and `egomocap bag make` both start here, so a live run on a bag sees the eval's inputs.
+
+    ``renderer`` (egomocap.estimator_data.RENDERERS): "capsules" draws the mocap's own skeleton;
+    "mesh" an anny body posed from it (:func:`drawn_as_mesh`)."""
+    _check_renderer(renderer)
     clip, local, cam_to_world = egocentric_clip(path)
     frames = slice(0, max_frames)
     local, cam_to_world = local[frames], cam_to_world[frames]
     slam = simulate_slam(cam_to_world, FPS, slam_noise, seed=slam_seed(clip.name, seed))
-    return EgocentricTrajectory(clip.name, clip.subject, local, cam_to_world, clip.joints[frames], slam)
+    trajectory = EgocentricTrajectory(clip.name, clip.subject, local, cam_to_world, clip.joints[frames], slam)
+    return drawn_as_mesh(trajectory, seed, slam_noise) if renderer == "mesh" else trajectory
+
+
+def _check_renderer(renderer):
+    from egomocap.estimator_data import RENDERERS
+
+    if renderer not in RENDERERS:
+        raise ValueError(f"renderer must be one of {', '.join(RENDERERS)} (got {renderer!r})")
+
+
+def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise()):
+    """The trajectory as an anny body posed from its mocap draws it (one body and look per clip
+    and seed): the truth becomes the drawn body's joints and the camera on its head, and the SLAM
+    is simulated from that camera."""
+    from ego_msgs_py.transforms import apply_transform, invert_transform
+    from egomocap.render.anny_body import AnnyBody, BodyShape
+    from egomocap.render.cli import name_seed
+    from egomocap.render.looks import MeshLook
+
+    name, mocap = trajectory.name, trajectory.gt_global
+    body = AnnyBody(BodyShape.sample(np.random.default_rng([seed, name_seed(name), 0])))
+    world_from_head = trajectory.cam_to_world @ invert_transform(HeadCamera().camera_from_head())
+    posed = [body.pose(mocap[start:start + POSE_CHUNK], world_from_head[start:start + POSE_CHUNK])
+             for start in range(0, len(mocap), POSE_CHUNK)]
+    joints = np.concatenate([p.joints for p in posed])
+    cam_to_world = np.concatenate([p.world_from_camera for p in posed])
+    look = MeshLook.sample(np.random.default_rng([seed, name_seed(name), 1]), body, cam_to_world[:, :3, 3])
+    mesh = MeshClip(body, look, mocap, world_from_head)
+    slam = simulate_slam(cam_to_world, FPS, slam_noise, seed=slam_seed(name, seed))
+    return EgocentricTrajectory(name, trajectory.subject, apply_transform(invert_transform(cam_to_world), joints),
+                                cam_to_world, joints, slam, mesh)
 
 
 def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, slam_noise=SlamNoise(),
-                 max_frames=None):
+                 max_frames=None, renderer="capsules"):
     """The inputs every method shares for one mocap file, or None if its performer is not in ``split``."""
     from ego_msgs_py.fisheye import FisheyeCamera
     from egomocap.oracle import oracle_estimates, sequence_visibility
     from egomocap.render import FisheyeRenderer
 
+    _check_renderer(renderer)
     clip = egocentric_trajectory(path, seed, slam_noise, max_frames)
     clip_split = split_of(clip.subject)
     if split != "all" and clip_split != split:
         return None
+    if renderer == "mesh":  # only now: posing a body for a clip of another split would be wasted
+        clip = drawn_as_mesh(clip, seed, slam_noise)
     local, cam_to_world = clip.local, clip.cam_to_world
     camera = FisheyeCamera.from_file(calibration)
     if estimator == "oracle":
         start = time.perf_counter()
-        visible, in_circle = sequence_visibility(FisheyeRenderer(camera), local, HeadCamera().camera_from_head(),
-                                                 cam_to_world, clip.name, seed)
+        if clip.mesh is None:
+            visible, in_circle = sequence_visibility(FisheyeRenderer(camera), local,
+                                                     HeadCamera().camera_from_head(), cam_to_world, clip.name, seed)
+        else:
+            visible, in_circle = mesh_visibility(camera, clip, seed)
         estimate = oracle_estimates(local, visible, in_circle, camera, seed=seed, name=clip.name)
         estimator_ms = 1000.0 * (time.perf_counter() - start) / len(local)
     else:
-        estimate, estimator_ms = rendered_estimates(cached_estimator(estimator, calibration), local, cam_to_world,
-                                                    clip.name, seed)
+        estimate, estimator_ms = rendered_estimates(cached_estimator(estimator, calibration), clip, seed)
     return ClipInputs(clip.name, clip_split, clip.gt_global, local, estimate.heatmaps, estimate.local_pose,
                       clip.slam.cam_to_world, cam_to_world, estimator_ms)
 
@@ -172,15 +231,21 @@ def cached_estimator(model, calibration, threads=None):
     return _ESTIMATORS[key]
 
 
-def rendered_crops(camera, crop, local, cam_to_world, name, seed=0, batch=16):
-    """The clip's frames as the head-mounted camera sees them, rendered (one body and scene per
-    clip, as `egomocap render`) directly at the network crop ``crop``: yields (first frame index,
-    (B, S, S, 3) uint8 RGB crops) for batches of up to ``batch`` frames. `egomocap bag make`
-    writes the same renders, so a live run sees what the offline eval sees."""
+def rendered_crops(camera, crop, clip, seed=0, batch=16):
+    """The frames of ``clip`` (:class:`EgocentricTrajectory`) as the head-mounted camera sees
+    them, rendered (one body and scene per clip, as `egomocap render`) directly at the network
+    crop ``crop``: yields (first frame index, (B, S, S, 3) uint8 RGB crops) for batches of up to
+    ``batch`` frames. `egomocap bag make` writes the same renders, so a live run sees what the
+    offline eval sees."""
+    if clip.mesh is not None:
+        for start, frames in _mesh_frames(camera, crop, clip, seed, batch):
+            yield start, np.stack([frame.image for frame in frames])
+        return
     from egomocap.render import FisheyeRenderer
     from egomocap.render.cli import frame_rng, sequence_look
 
     renderer = FisheyeRenderer(camera, crop=crop)
+    local, cam_to_world, name = clip.local, clip.cam_to_world, clip.name
     shape, appearance = sequence_look(seed, name, cam_to_world)
     camera_from_head = HeadCamera().camera_from_head()
     for start in range(0, len(local), batch):
@@ -190,20 +255,46 @@ def rendered_crops(camera, crop, local, cam_to_world, name, seed=0, batch=16):
                                for i in frames])
 
 
-def rendered_estimates(estimator, local, cam_to_world, name, seed=0, batch=16):
+def _mesh_frames(camera, crop, clip, seed, batch):
+    """(first frame index, [RenderedFrame]) of a mesh clip, ``batch`` frames posed at a time."""
+    from egomocap.render.cli import frame_rng
+    from egomocap.render.mesh_renderer import MeshRenderer
+
+    renderer = MeshRenderer(camera, crop=crop)
+    mesh = clip.mesh
+    for start in range(0, len(clip.local), batch):
+        posed = mesh.posed(start, start + batch)
+        yield start, [renderer.render(mesh.body, vertices, joints, world_from_camera, mesh.look,
+                                      frame_rng(seed, clip.name, start + k), crop.input_size)
+                      for k, (vertices, joints, world_from_camera)
+                      in enumerate(zip(posed.vertices, posed.joints, posed.world_from_camera))]
+
+
+def mesh_visibility(camera, clip, seed=0):
+    """(visible, in_circle) (T, 15) bools of a mesh clip: its renders' z-buffer labels."""
+    from ego_msgs_py.crop import MO2CAP2_CROP
+
+    visible, in_circle = [], []
+    for _, frames in _mesh_frames(camera, MO2CAP2_CROP, clip, seed, POSE_CHUNK):
+        visible += [frame.visible for frame in frames]
+        in_circle += [camera.inside_circle(frame.joints_2d) for frame in frames]
+    return np.array(visible, bool), np.array(in_circle, bool)
+
+
+def rendered_estimates(estimator, clip, seed=0, batch=16):
     """The estimator run on :func:`rendered_crops` of the clip with
     :meth:`PoseEstimator.estimate_crops`. Returns (EstimatorOutput, network ms per frame:
     preprocessing from the crop, inference and decoding, not the rendering)."""
     from ego_pose_estimator.output import EstimatorOutput
 
     parts, seconds = [], 0.0
-    for _, crops in rendered_crops(estimator.camera, estimator.crop, local, cam_to_world, name, seed, batch):
+    for _, crops in rendered_crops(estimator.camera, estimator.crop, clip, seed, batch):
         began = time.perf_counter()
         parts.append(estimator.estimate_crops(crops))
         seconds += time.perf_counter() - began
     joined = EstimatorOutput(*(np.concatenate([getattr(p, key) for p in parts])
                                for key in ("heatmaps", "local_pose", "confidence")))
-    return joined, 1000.0 * seconds / len(local)
+    return joined, 1000.0 * seconds / len(clip.local)
 
 
 # --------------------------------------------------------------------------------- methods
@@ -310,18 +401,19 @@ def clip_metrics(prediction, inputs):
 _INPUTS = {}  # per process: the inputs of clips seen already (tuning evaluates them many times)
 
 
-def _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale):
-    key = (path, calibration, split, estimator, seed, max_frames, slam_scale)
+def _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer):
+    key = (path, calibration, split, estimator, seed, max_frames, slam_scale, renderer)
     if key not in _INPUTS:
         _INPUTS[key] = prepare_clip(path, calibration, split, estimator, seed, SlamNoise(scale=slam_scale),
-                                    max_frames=max_frames)
+                                    max_frames=max_frames, renderer=renderer)
     return _INPUTS[key]
 
 
 def _evaluate_clips_job(job):
     """Clips x candidate settings, every method: the worker of :class:`ClipEvaluator` (top level,
     for processes). Returns, per candidate, the list of per-clip results."""
-    paths, calibration, split, estimator, seed, methods, candidates, threads, max_frames, slam_scale, keep = job
+    (paths, calibration, split, estimator, seed, methods, candidates, threads, max_frames, slam_scale, renderer,
+     keep) = job
     import torch
     from ego_msgs_py.fisheye import FisheyeCamera
 
@@ -330,7 +422,7 @@ def _evaluate_clips_job(job):
     priors = Priors()
     per_candidate = [[] for _ in candidates]
     for path in paths:
-        inputs = _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale)
+        inputs = _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer)
         if inputs is None:
             continue
         for results, settings in zip(per_candidate, candidates):
@@ -358,10 +450,11 @@ class ClipEvaluator:
     worker, so results do not depend on ``jobs``)."""
 
     def __init__(self, files, calibration, split="all", estimator="oracle", seed=0, jobs=1, max_frames=None,
-                 slam_scale=1.0):
+                 slam_scale=1.0, renderer="capsules"):
+        _check_renderer(renderer)
         self.files, self.calibration, self.split = [str(f) for f in files], str(calibration), split
         self.estimator, self.seed, self.jobs, self.max_frames = estimator, seed, max(1, jobs), max_frames
-        self.slam_scale = slam_scale
+        self.slam_scale, self.renderer = slam_scale, renderer
         self.threads = 1  # per worker: results do not depend on jobs (thread count changes float sums)
         self.pool = ProcessPoolExecutor(max_workers=self.jobs) if self.jobs > 1 else None
         self.groups = [self.files[i::self.jobs] for i in range(self.jobs)]
@@ -376,7 +469,8 @@ class ClipEvaluator:
     def run(self, methods, candidates, keep_predictions=False):
         """Per candidate settings: the per-clip results, in file order."""
         jobs = [(group, self.calibration, self.split, self.estimator, self.seed, tuple(methods), list(candidates),
-                 self.threads, self.max_frames, self.slam_scale, keep_predictions) for group in self.groups if group]
+                 self.threads, self.max_frames, self.slam_scale, self.renderer, keep_predictions)
+                for group in self.groups if group]
         outputs = list(self.pool.map(_evaluate_clips_job, jobs) if self.pool else map(_evaluate_clips_job, jobs))
         order = {path: i for i, path in enumerate(self.files)}
         merged = []
@@ -406,7 +500,7 @@ def tuning_objective(table, method="ours"):
 
 # --------------------------------------------------------------------------------- report
 
-def build_report(results, methods, calibration, estimator, settings, seed, slam_scale=1.0):
+def build_report(results, methods, calibration, estimator, settings, seed, slam_scale=1.0, renderer="capsules"):
     table = aggregate(results, methods)
     segment_ms = [ms for r in results for ms in r["timings"].get("ours", [])]
     report = {
@@ -415,6 +509,7 @@ def build_report(results, methods, calibration, estimator, settings, seed, slam_
         "calibration": str(calibration),
         "methods": table,
         "estimator": estimator,
+        "renderer": renderer,
         "timing": {
             "optimizer_ms_per_segment": float(np.median(segment_ms)) if segment_ms else None,
             "estimator_ms_per_frame": float(np.average([r["estimator_ms_per_frame"] for r in results],
@@ -446,7 +541,8 @@ def build_report(results, methods, calibration, estimator, settings, seed, slam_
 def markdown_table(report):
     """The report as Markdown: methods x metrics, with the paper's figures beside ours."""
     lines = [f"Benchmark: {len(report['clips'])} clips, {report['frames']} frames, estimator: "
-             f"{report['estimator']}, calibration: {Path(report['calibration']).name}", "",
+             f"{report['estimator']}, calibration: {Path(report['calibration']).name}, "
+             f"renderer: {report['renderer']}", "",
              "| method | Global MPJPE (mm) | PA-MPJPE (mm) | BA-MPJPE (mm) | accel. error (m/s²) | foot skate (mm/frame) "
              "| paper Global / PA / BA |",
              "|---|---|---|---|---|---|---|"]
@@ -577,6 +673,7 @@ def tune(evaluator, start=None, sweeps=2, progress=print):
 # --------------------------------------------------------------------------------- commands
 
 def add_eval_commands(commands):
+    from egomocap.estimator_data import RENDERERS
     from egomocap.paths import default_calibration
 
     for name in ("eval", "tune"):
@@ -596,6 +693,9 @@ def add_eval_commands(commands):
         parser.add_argument("--seed", type=int, default=0)
         parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")
         parser.add_argument("--max-frames", type=int, default=None, help="at most N frames per clip (quick runs)")
+        parser.add_argument("--renderer", choices=RENDERERS, default="capsules",
+                            help="how the frames are drawn: capsule bodies on the mocap's skeleton, or an anny mesh "
+                                 "posed from it (whose joints are then the truth)")
         if name == "eval":
             parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
             parser.add_argument("--save-predictions", metavar="DIR", help="one <clip>.npz per clip: gt_global + each method")
@@ -643,9 +743,10 @@ def _run_eval(args):
     settings = replace(settings, optimizer=replace(settings.optimizer, scale_mode=args.scale_mode))
     methods = list(dict.fromkeys(args.methods))
     with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames,
-                       args.slam_scale) as evaluator:
+                       args.slam_scale, args.renderer) as evaluator:
         results = evaluator.run(methods, [settings], keep_predictions=True)[0]
-    report = build_report(results, methods, calibration, args.estimator, settings, args.seed, args.slam_scale)
+    report = build_report(results, methods, calibration, args.estimator, settings, args.seed, args.slam_scale,
+                          args.renderer)
     markdown = write_outputs(report, results, args.out, args.save_predictions)
     print(markdown.read_text(), end="")
 
@@ -653,11 +754,12 @@ def _run_eval(args):
 def _run_tune(args):
     calibration, files, split = _common(args)
     start = time.perf_counter()
-    with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames) as evaluator:
+    with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames,
+                       renderer=args.renderer) as evaluator:
         settings, record = tune(evaluator, start=load_settings(args.start), sweeps=args.sweeps)
         clips = sorted({r["name"] for r in evaluator.run(["slam"], [settings])[0]})
     out = {"settings": asdict(settings), "tuned_on": {"split": split, "clips": clips},
-           "estimator": args.estimator, "seed": args.seed, "seconds": round(time.perf_counter() - start, 1),
+           "estimator": args.estimator, "renderer": args.renderer, "seed": args.seed, "seconds": round(time.perf_counter() - start, 1),
            "candidates": record}
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(json.dumps(out["settings"], indent=2))

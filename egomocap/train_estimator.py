@@ -14,13 +14,19 @@ Augmentation, on each batch in torch (cheap next to the network):
   mounts; the 2D labels move with the image, the distances stay;
 - photometric: exposure, per-channel gain (white balance), gamma, grey (mono cameras), box
   blur and sensor noise.
+- partial crops (``--partial-crops``, 10 %): a straight cut through the image circle from one
+  side blackens 5-30 % of the crop, as a sensor smaller than the circle does; the joints beyond
+  it get no heatmap.
 
 Targets: Gaussian heatmaps (sigma 1.5 cells, as the renderer's, zero for joints outside the image
 circle) on the 64x64 grid, and each joint's distance from the camera. Loss: heatmap squared error
 summed over the map and averaged over joints + ``--distance-weight`` x the mean absolute distance
 error in metres. AdamW, linear warm-up then cosine decay, bfloat16 autocast with channels-last
 (3x the fp32 throughput on a CPU with AVX512-BF16; the loss and the weights stay fp32), seeded.
-A checkpoint goes to the cache folder every ``--checkpoint-every`` steps; ``--resume`` continues.
+Without native bfloat16 (AVX2 only) ``--precision auto`` trains in float32, which is faster there.
+A checkpoint (``--checkpoint``, default in the cache folder; under 20 MB, to be committed between
+sessions) is replaced every 500 steps; ``--resume`` continues from it, refusing one made with other
+options. The training record keeps the wall and CPU seconds summed over the resumed runs.
 
 Output: ``--out DIR`` gets ``estimator.pt`` (config + fp32 weights, loads with weights_only) and
 ``estimator.json`` (data manifest, config, commit, training record, validation figures).
@@ -54,8 +60,10 @@ PCK_FRACTION = 0.05  # of the crop side (1024 fisheye pixels): 51.2 px
 class Augmenter:
     """Random batch augmentation for one calibration's renders (see the module docstring)."""
 
-    def __init__(self, camera, max_roll_deg=12.0, max_zoom=0.08, crop=MO2CAP2_CROP, noise_seed=0):
+    def __init__(self, camera, max_roll_deg=12.0, max_zoom=0.08, crop=MO2CAP2_CROP, noise_seed=0,
+                 partial_crops=0.1):
         self.camera, self.crop = camera, crop
+        self.partial_crops = partial_crops
         self.max_roll, self.max_zoom = math.radians(max_roll_deg), max_zoom
         self.centre = np.array([camera.cx, camera.cy])
         self.size = crop.input_size
@@ -98,6 +106,8 @@ class Augmenter:
             if blur[i]:
                 image = cv2.blur(image, (3, 3))
             out[i] = image
+        uv = self.centre + np.einsum("bij,bkj->bki", maps, joints_2d - self.centre)
+        cut_away = self.partial_crop(out, uv, rng)
         # Noise and normalisation per image in numpy: one cache-friendly thread beats torch's
         # threaded passes over the whole batch here.
         pixels = np.empty(out.shape, np.float32)
@@ -110,14 +120,36 @@ class Augmenter:
             pixels[i] = image
         x = torch.from_numpy(pixels).permute(0, 3, 1, 2)  # NHWC memory: a channels-last (B, 3, S, S) view
 
-        uv = self.centre + np.einsum("bij,bkj->bki", maps, joints_2d - self.centre)
         valid = in_circle & (np.linalg.norm(uv - self.centre, axis=-1) <= self.camera.image_circle_radius)
+        valid &= ~cut_away
         distances = np.array(distances, dtype=np.float32)
         swap = list(MIRROR)
         uv[mirror], valid[mirror], distances[mirror] = uv[mirror][:, swap], valid[mirror][:, swap], \
             distances[mirror][:, swap]
         return x, torch.from_numpy(self.crop.gaussian_heatmaps(uv, HEATMAP_SIGMA_CELLS, valid)), \
             torch.from_numpy(distances)
+
+    def partial_crop(self, images, uv, rng):
+        """Blacken, in a ``partial_crops`` share of the images (in place), everything beyond a
+        straight cut through the image circle from one side, 5-30 % of the crop deep: a sensor
+        smaller than the circle, or a frame cropped on its way, as real rigs deliver. The
+        joints beyond the cut get no heatmap (as those outside the circle); their distances stay
+        targets. Returns (B, 15) bool: the joints cut away."""
+        cut_away = np.zeros(uv.shape[:2], bool)
+        grid = self.crop.fisheye_to_grid(uv, self.size)  # (B, 15, 2) crop pixels (x, y)
+        for i in np.flatnonzero(rng.random(len(images)) < self.partial_crops):
+            side, depth = rng.integers(4), int(rng.uniform(0.05, 0.30) * self.size)
+            axis = side % 2  # 0: a cut from the left or right (x), 1: from the top or bottom (y)
+            if side < 2:
+                edge = depth
+                cut_away[i] = grid[i, :, axis] < edge - 0.5
+                (images[i, :, :edge] if axis == 0 else images[i, :edge]).fill(0)
+            else:
+                edge = self.size - depth
+                cut_away[i] = grid[i, :, axis] >= edge - 0.5
+                (images[i, :, edge:] if axis == 0 else images[i, edge:]).fill(0)
+        return cut_away
+
 
 # --------------------------------------------------------------------------------- validation
 
@@ -194,6 +226,33 @@ def validation_figures(local_pred, uv_pred, labels, indices, crop=MO2CAP2_CROP, 
 
 # --------------------------------------------------------------------------------- training
 
+PRECISIONS = ("auto", "bfloat16", "float32")
+
+
+def _use_bfloat16(precision):
+    """bfloat16 autocast ran the step 3x faster than float32 on a CPU with AVX512-BF16; without
+    native bfloat16 (AVX2) torch emulates it, slower than float32: ``auto`` picks by the CPU."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return precision == "bfloat16"
+
+
+def save_checkpoint(path, model, optimiser, record):
+    """The resumable training state in one file, replaced atomically. Adam's moments are kept in
+    bfloat16 (half the file: it is committed between sessions, under 20 MB); loading casts them
+    back to the weights' float32, a rounding the next steps absorb."""
+    state = optimiser.state_dict()
+    state["state"] = {index: {key: value.to(torch.bfloat16) if key in ("exp_avg", "exp_avg_sq") else value
+                              for key, value in moments.items()} for index, moments in state["state"].items()}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    torch.save({"model": model.state_dict(), "optimiser": state, **record}, partial)
+    partial.replace(path)
+
+
 def _learning_rate(step, steps, lr, warmup):
     if step < warmup:
         return lr * (step + 1) / warmup
@@ -211,8 +270,10 @@ def _progress_line(step, steps, losses, rate, started):
 def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32, lr=2e-3, weight_decay=1e-4,
                     warmup=300, distance_weight=20.0, looks=2, max_roll_deg=12.0, max_zoom=0.08, val_every=1000,
                     val_stride=2, checkpoint_every=500, seed=0, threads=2, jobs=2, resume=False, config=None,
-                    renderer="capsules", log=print):
-    """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``)."""
+                    renderer="capsules", precision="auto", partial_crops=0.1, checkpoint=None, log=print):
+    """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``).
+    ``checkpoint``: the resumable state's file (default ``cache_dir/estimator_checkpoint.pt``)."""
+    bfloat16 = _use_bfloat16(precision)
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -225,27 +286,42 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
     log("loading the train renders into memory")
     train_images = np.ascontiguousarray(train.images)
     val_indices = np.arange(0, len(val), val_stride)
-    augment = Augmenter(camera, max_roll_deg, max_zoom, noise_seed=seed)
+    augment = Augmenter(camera, max_roll_deg, max_zoom, noise_seed=seed, partial_crops=partial_crops)
 
     model = EgoPoseNet(config).to(memory_format=torch.channels_last)
     decay = [p for n, p in model.named_parameters() if p.ndim > 1]
     no_decay = [p for n, p in model.named_parameters() if p.ndim <= 1]
     optimiser = torch.optim.AdamW([{"params": decay, "weight_decay": weight_decay},
                                    {"params": no_decay, "weight_decay": 0.0}], lr=lr)
-    checkpoint_path = cache_dir / "estimator_checkpoint.pt"
-    first_step, history, seconds_before = 0, [], 0.0
+    checkpoint_path = Path(checkpoint) if checkpoint else cache_dir / "estimator_checkpoint.pt"
+    first_step, history, seconds_before, cpu_seconds_before = 0, [], 0.0, 0.0
+    # What a resumed run must share with the one that wrote the checkpoint.
+    # (Not the steps: a run may be extended, and the schedule then follows the new total.)
+    run = {"config": {k: list(v) if isinstance(v, tuple) else v for k, v in model.config.items()},
+           "batch": batch, "renderer": renderer, "looks": looks, "seed": seed,
+           "dataset_manifest_sha256": file_digest(Path(dataset) / "manifest.json")}
     if resume and checkpoint_path.is_file():
         state = torch.load(checkpoint_path, weights_only=True)
+        earlier = state.get("run", {})
+        differ = sorted(key for key in run if earlier.get(key) != run[key])
+        if differ:
+            theirs = ", ".join(f"{key}={earlier.get(key)!r}" for key in differ)
+            raise ValueError(f"{checkpoint_path}: made by a run with another {', '.join(differ)} ({theirs}); "
+                             "pass the same options, or leave out --resume to start afresh")
         model.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         first_step, history, seconds_before = state["step"], state["history"], state["seconds"]
+        cpu_seconds_before = state["cpu_seconds"]
         rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
         log(f"resumed at step {first_step} from {checkpoint_path}")
+    elif resume:
+        log(f"no checkpoint at {checkpoint_path} yet: starting at step 0")
     log(f"{len(train)} training renders ({looks} looks), {len(val_indices)} validation frames, "
-        f"{parameter_count(model)} parameters, {steps} steps of {batch}")
+        f"{parameter_count(model)} parameters, {steps} steps of {batch}, "
+        f"{'bfloat16 autocast' if bfloat16 else 'float32'}")
 
-    started = time.monotonic()
+    started, cpu_started = time.monotonic(), time.process_time()
     window, window_start = [], time.monotonic()
     tty = sys.stderr.isatty()
     for step in range(first_step, steps):
@@ -256,7 +332,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         labels = train.labels
         x, target_maps, target_distances = augment(train_images[chosen], labels["joints_2d"][chosen],
                                                    labels["distances"][chosen], labels["in_circle"][chosen], rng)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bfloat16):
             heatmaps, distances = model(x)
         heatmap_loss = ((heatmaps.float() - target_maps) ** 2).sum((2, 3)).mean()
         distance_loss = (distances.float() - target_distances).abs().mean()
@@ -282,11 +358,12 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
                 f"{100 * figures['pck_5_percent']:.1f} %, MPJPE {figures['mpjpe_mm']:.1f} mm, "
                 f"PA-MPJPE {figures['pa_mpjpe_mm']:.1f} mm")
         if done % checkpoint_every == 0 or done == steps:
-            torch.save({"model": model.state_dict(), "optimiser": optimiser.state_dict(), "step": done,
-                        "history": history, "seconds": seconds_before + time.monotonic() - started,
-                        "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
-                       checkpoint_path)
+            save_checkpoint(checkpoint_path, model, optimiser, {
+                "run": run, "step": done, "history": history, "seconds": seconds_before + time.monotonic() - started,
+                "cpu_seconds": cpu_seconds_before + time.process_time() - cpu_started,
+                "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()})
     seconds = seconds_before + time.monotonic() - started
+    cpu_seconds = cpu_seconds_before + time.process_time() - cpu_started
 
     local, uv, confidence = predict(PoseEstimator.from_network(model, camera, prepare=False), val, val_indices)
     figures = validation_figures(local, uv, val.labels, val_indices, confidence=confidence)
@@ -304,8 +381,9 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         },
         "training": {"steps": steps, "batch": batch, "lr": lr, "weight_decay": weight_decay, "warmup": warmup,
                      "distance_weight": distance_weight, "max_roll_deg": max_roll_deg, "max_zoom": max_zoom,
-                     "seed": seed, "threads": threads, "precision": "bfloat16 autocast, fp32 weights",
-                     "seconds": round(seconds, 1), "history": history},
+                     "seed": seed, "threads": threads, "partial_crops": partial_crops,
+                     "precision": "bfloat16 autocast, fp32 weights" if bfloat16 else "float32",
+                     "seconds": round(seconds, 1), "cpu_seconds": round(cpu_seconds, 1), "history": history},
         "validation": figures,
         "git_commit": git_commit(),
         "torch": str(torch.__version__),
@@ -335,9 +413,14 @@ def add_train_estimator_command(commands):
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--jobs", type=int, default=2, help="render processes (default 2)")
     parser.add_argument("--config", help='network config as JSON, e.g. \'{"widths": [32, 64, 128, 256]}\'')
-    parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --cache")
+    parser.add_argument("--resume", action="store_true", help="continue from the checkpoint (--checkpoint)")
     parser.add_argument("--renderer", choices=RENDERERS, default="capsules",
                         help="training renders: capsule bodies (the shipped model's) or anny meshes")
+    parser.add_argument("--precision", choices=PRECISIONS, default="auto",
+                        help="bfloat16 autocast or float32 (default auto: bfloat16 where the CPU has it natively)")
+    parser.add_argument("--partial-crops", type=float, default=0.1,
+                        help="share of the training images cut by a straight edge through the circle (default 0.1)")
+    parser.add_argument("--checkpoint", help="the resumable state's file (default: in --cache)")
     parser.set_defaults(run=_run_train_estimator)
 
 
@@ -355,11 +438,14 @@ def _run_train_estimator(args):
     for name in ("steps", "batch", "looks", "val_every", "threads", "jobs"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
+    if not 0.0 <= args.partial_crops <= 1.0:
+        raise ValueError("--partial-crops must be between 0 and 1")
     calibration = args.calibration or default_calibration()
     metadata = train_estimator(args.data, calibration, args.out, args.cache, steps=args.steps, batch=args.batch,
                                lr=args.lr, distance_weight=args.distance_weight, looks=args.looks,
                                val_every=args.val_every, seed=args.seed, threads=args.threads, jobs=args.jobs,
-                               resume=args.resume, config=config, renderer=args.renderer)
+                               resume=args.resume, config=config, renderer=args.renderer,
+                               precision=args.precision, partial_crops=args.partial_crops, checkpoint=args.checkpoint)
     v = metadata["validation"]
     print(json.dumps({"out": str(Path(args.out) / "estimator.pt"), "file_bytes": metadata["file_bytes"],
                       "seconds": metadata["training"]["seconds"], "error_2d_px": round(v["error_2d_px"], 2),

@@ -143,6 +143,25 @@ def test_made_bag_holds_the_offline_benchmarks_inputs(bags, lossy_seed, estimato
     np.testing.assert_allclose(live.heatmaps, inputs.heatmaps, atol=1e-5)
 
 
+def test_a_mesh_bag_holds_the_mesh_evals_inputs(tmp_path, estimator):
+    """`bag make --renderer mesh`: the drawn anny body's joints as the truth, the SLAM of its head
+    camera and the frames on which the estimator gives what the eval gives."""
+    frames = 8
+    result = run("bag", "make", "--mocap", CLIP, "--out", tmp_path / "mesh", "--max-frames", frames,
+                 "--renderer", "mesh", "--calibration", CALIBRATION)
+    assert result.returncode == 0, result.stderr
+    inputs = prepare_clip(CLIP, CALIBRATION, estimator="shipped", max_frames=frames, renderer="mesh")
+    info = bag_info(tmp_path / "mesh")
+    assert info.made_by["renderer"] == "mesh" and info.topics[topics.IMAGE_COMPRESSED].count == frames
+    truth = np.stack([convert.pose_array_to_joints(m) for _, m in read_messages(tmp_path / "mesh", topics.GT_GLOBAL_POSE)])
+    np.testing.assert_array_equal(truth, inputs.gt_global)
+    for log_time, message in read_messages(tmp_path / "mesh", topics.CAMERA_ODOM):
+        np.testing.assert_allclose(convert.odometry_to_matrix(message), inputs.slam[(log_time - BAG_T0_NS) // FRAME_NS],
+                                   atol=1e-12)
+    live = estimator.estimate(frames_of(tmp_path / "mesh"))
+    np.testing.assert_allclose(live.local_pose, inputs.local_init, atol=1e-6)
+
+
 def test_raw_mcap_bag_holds_the_same_frames_and_messages(bags):
     raw, png = bag_info(bags["raw"]), bag_info(bags["png"])
     assert raw.storage == "mcap" and topics.IMAGE_RAW in raw.topics and raw.made_by["images"] == "raw"

@@ -93,6 +93,37 @@ def test_shipped_estimator_is_the_default_and_sees_the_rendered_frames(tmp_path)
     assert report["methods"]["ours"]["global_mpjpe_mm"] < report["methods"]["slam"]["global_mpjpe_mm"]
 
 
+def test_mesh_clips_take_the_drawn_body_as_truth_and_its_head_camera_for_slam():
+    """With ``renderer="mesh"`` the clip is an anny body posed from the mocap: the truth is that
+    body's joints, seen from the camera on its head, and the SLAM follows that camera."""
+    from ego_msgs_py.crop import MO2CAP2_CROP
+    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_msgs_py.transforms import apply_transform
+    from egomocap.evaluate import egocentric_trajectory, mesh_visibility, prepare_clip, rendered_crops
+
+    capsules = egocentric_trajectory(WALK, max_frames=12)
+    mesh = egocentric_trajectory(WALK, max_frames=12, renderer="mesh")
+    np.testing.assert_allclose(apply_transform(mesh.cam_to_world, mesh.local), mesh.gt_global, atol=1e-9)
+    offset = np.linalg.norm(mesh.gt_global - capsules.gt_global, axis=2)
+    assert 0.0 < np.median(offset) < 0.25  # another body in the same pose
+    tracked = mesh.slam.tracked
+    drift = np.linalg.norm(mesh.slam.cam_to_world[tracked, :3, 3] - mesh.cam_to_world[tracked, :3, 3], axis=1)
+    assert drift.max() < 0.2 and not np.allclose(mesh.cam_to_world, capsules.cam_to_world)
+
+    camera = FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
+    (_, first), (_, second) = rendered_crops(camera, MO2CAP2_CROP, mesh, batch=8)
+    assert first.shape == (8, 256, 256, 3) and second.shape == (4, 256, 256, 3) and first.std() > 10
+    again = egocentric_trajectory(WALK, max_frames=12, renderer="mesh")
+    assert np.array_equal(next(rendered_crops(camera, MO2CAP2_CROP, again, batch=8))[1], first)  # seeded
+    visible, in_circle = mesh_visibility(camera, mesh)
+    assert visible.shape == (12, 15) and in_circle[:, 0].all() and not (visible & ~in_circle).any()
+
+    inputs = prepare_clip(WALK, CALIBRATIONS["mo2cap2"], estimator="oracle", max_frames=12, renderer="mesh")
+    np.testing.assert_array_equal(inputs.gt_global, mesh.gt_global)
+    with pytest.raises(ValueError, match="renderer must be one of capsules, mesh"):
+        prepare_clip(WALK, CALIBRATIONS["mo2cap2"], max_frames=12, renderer="clay")
+
+
 def test_tuning_moves_the_weights_only_when_it_helps(tmp_path):
     start = default_settings()
     with ClipEvaluator([WALK], CALIBRATIONS["mo2cap2"], max_frames=20) as evaluator:

@@ -40,7 +40,7 @@ def test_augmented_labels_follow_the_image(camera, roll_deg, zoom, mirror):
     rng = np.random.default_rng(0)
     joints = camera.project(np.array([[0.25, 0.35, 0.3]] * 15) + rng.normal(0, 0.1, (15, 3)) * [1, 1, 0])
     hand = JOINT_INDEX["R_wrist"]
-    augment = Augmenter(camera)
+    augment = Augmenter(camera, partial_crops=0.0)
     angle = np.radians(roll_deg)
     rotation = zoom * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
     maps = rotation @ np.diag([-1.0 if mirror else 1.0, 1.0])
@@ -55,6 +55,29 @@ def test_augmented_labels_follow_the_image(camera, roll_deg, zoom, mirror):
     assert np.linalg.norm(peak - dot) < 6.0  # fisheye pixels: 1.5 px of the 256 input
     assert distances[0, label] == hand  # the distance travels with its joint
     assert x.is_contiguous(memory_format=torch.channels_last) and x.shape == (1, 3, 256, 256)
+
+
+def test_a_partial_crop_blackens_one_side_and_drops_the_heatmaps_beyond_it(camera):
+    rng = np.random.default_rng(3)
+    across, along = [20, 45, 70, 100, 128, 156, 186, 211, 236], [20, 45, 70, 186, 211, 236]
+    grid = np.array([(x, 128) for x in across] + [(128, y) for y in along], float)  # a cross to every side
+    joints = MO2CAP2_CROP.grid_to_fisheye(grid, 256)
+    assert camera.inside_circle(joints).all()
+    augment = Augmenter(camera, partial_crops=1.0)
+    augment.geometry = lambda rng, count: (np.repeat(np.eye(2)[None], count, 0), np.zeros(count, bool))
+    cuts = 0
+    for _ in range(8):
+        x, heatmaps, _ = augment(np.full((1, 256, 256, 3), 200, np.uint8), joints[None], np.ones((1, 15)),
+                                 np.ones((1, 15), bool), rng)
+        dark = x[0].mean(0).numpy() < -0.9  # black (-1 after normalisation)
+        columns, rows = dark.all(0), dark.all(1)
+        assert 0.04 < dark.mean() < 0.31 and (columns.any() or rows.any())  # one straight band
+        cells = np.round(grid).astype(int)
+        cut = dark[cells[:, 1], cells[:, 0]]
+        peaks = heatmaps[0].numpy().reshape(15, -1).max(1)
+        assert np.all(peaks[cut] == 0) and np.all(peaks[~cut] > 0.5)
+        cuts += cut.sum()
+    assert cuts >= 8  # most cuts reach a joint
 
 
 def test_validation_figures_on_known_errors(camera):
@@ -118,6 +141,14 @@ def test_short_training_run_writes_a_loadable_model_and_resumes(tiny_dataset, tm
     assert [h["step"] for h in meta["training"]["history"]] == [1, 2]
     data = torch.load(out / "estimator.pt", weights_only=True)
     assert data["format"] == "egoposenet" and json.loads(data["metadata"])["validation"] == meta["validation"]
+
+    assert meta["training"]["cpu_seconds"] > 0
+    state = torch.load(cache / "estimator_checkpoint.pt", weights_only=True)
+    assert {m["exp_avg"].dtype for m in state["optimiser"]["state"].values()} == {torch.bfloat16}
+
+    # A checkpoint of another network is refused, naming what differs.
+    assert main(args + ["--resume", "--config", '{"widths": [16, 32, 64, 128]}']) == 2
+    assert "made by a run with another config" in capsys.readouterr().err
 
     # Two more steps from the checkpoint, reusing the cached renders.
     assert main(args[:args.index("--steps") + 1] + ["4"] + args[args.index("--steps") + 2:] + ["--resume"]) == 0

@@ -120,20 +120,21 @@ def load_sequence(path):
     return arrays
 
 
-def _name_seed(name):
+def name_seed(name):
+    """A stable integer of a clip or chunk name, to seed its draws with (the same in every process)."""
     return zlib.crc32(name.encode())
 
 
 def sequence_look(seed, name, cam_to_world):
     """The body shape and appearance of sequence ``name``: one random draw per (seed, name); the
     room holds every camera position of the sequence."""
-    rng = np.random.default_rng([seed, _name_seed(name)])
+    rng = np.random.default_rng([seed, name_seed(name)])
     return BodyShape.sample(rng), Appearance.sample(rng, np.asarray(cam_to_world)[:, :3, 3])
 
 
 def frame_rng(seed, name, frame):
     """The generator of one frame's sensor noise."""
-    return np.random.default_rng([seed, _name_seed(name), int(frame)])
+    return np.random.default_rng([seed, name_seed(name), int(frame)])
 
 
 def render_sequence(renderer, sequence, out_dir, name, size=256, every=1, max_frames=None, seed=0, keep=0):
