@@ -21,6 +21,7 @@ from egomocap.demo import add_demo_command
 from egomocap.estimator_report import add_estimator_report_command
 from egomocap.graph import add_launch_command
 from egomocap.evaluate import add_eval_commands
+from egomocap.export import add_export_command
 from egomocap.prior_tools import add_prior_command
 from egomocap.render.cli import add_render_command
 from egomocap.soak import add_soak_command
@@ -95,6 +96,7 @@ def build_parser():
     add_eval_commands(commands)
     add_bench_command(commands)
     add_bag_commands(commands)
+    add_export_command(commands)
     add_launch_command(commands)
     add_demo_command(commands)
     add_soak_command(commands)
