@@ -32,6 +32,7 @@ Output: ``--out DIR`` gets ``estimator.pt`` (config + fp32 weights, loads with w
 ``estimator.json`` (data manifest, config, commit, training record, validation figures).
 """
 
+import hashlib
 import json
 import math
 import sys
@@ -239,6 +240,15 @@ def _use_bfloat16(precision):
     return precision == "bfloat16"
 
 
+def dataset_identity(dataset):
+    """A digest of the dataset's manifest without the source files' absolute paths: the same
+    dataset made on another machine, whose shared data lies elsewhere, resumes the same run."""
+    manifest = json.loads((Path(dataset) / "manifest.json").read_text())
+    manifest["clips"] = [{k: v for k, v in clip.items() if k != "source"} for clip in manifest["clips"]]
+    manifest.pop("excluded", None)  # names the excluded files by their paths
+    return hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()
+
+
 def save_checkpoint(path, model, optimiser, record):
     """The resumable training state in one file, replaced atomically. Adam's moments are kept in
     bfloat16 (half the file: it is committed between sessions, under 20 MB); loading casts them
@@ -299,7 +309,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
     # (Not the steps: a run may be extended, and the schedule then follows the new total.)
     run = {"config": {k: list(v) if isinstance(v, tuple) else v for k, v in model.config.items()},
            "batch": batch, "renderer": renderer, "looks": looks, "seed": seed,
-           "dataset_manifest_sha256": file_digest(Path(dataset) / "manifest.json")}
+           "dataset": dataset_identity(dataset)}
     if resume and checkpoint_path.is_file():
         state = torch.load(checkpoint_path, weights_only=True)
         earlier = state.get("run", {})

@@ -3,6 +3,7 @@ and right), the render cache is reused only when it matches, and a short run wri
 loads with weights_only, with its record, and resumes from its checkpoint."""
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -170,6 +171,21 @@ def test_short_training_run_writes_a_loadable_model_and_resumes(tiny_dataset, tm
     assert set(figures["mo2cap2_rig_fisheye"]["confidence_rank_correlation"]["ankles_feet"]) == {"error_2d", "error_3d"}
     picture = cv2.imread(str(report / "ESTIMATOR_val.png"))
     assert picture.shape[0] == 2 * (384 + 36) and picture.shape[1] == 6 * 384
+
+
+def test_the_same_dataset_made_elsewhere_resumes_the_same_run(tiny_dataset, tmp_path):
+    from egomocap.train_estimator import dataset_identity
+
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    for clip in manifest["clips"]:
+        clip["source"] = "/elsewhere/" + Path(clip["source"]).name
+    (moved / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    assert dataset_identity(moved) == dataset_identity(tiny_dataset)
+    manifest["clips"][0]["frames"] += 1
+    (moved / "manifest.json").write_text(json.dumps(manifest))
+    assert dataset_identity(moved) != dataset_identity(tiny_dataset)
 
 
 def test_cache_is_rendered_anew_when_its_inputs_change(tiny_dataset, tmp_path):
