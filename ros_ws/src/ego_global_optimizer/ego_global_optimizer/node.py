@@ -29,7 +29,8 @@ from sensor_msgs.msg import Image
 from visualization_msgs.msg import MarkerArray
 
 from ego_msgs_py import convert, topics
-from ego_msgs_py.node_support import (ParameterError, ThrottledLog, declare_parameters, exit_process, log_parameters,
+from ego_msgs_py.lifetime import exit_process
+from ego_msgs_py.node_support import (ParameterError, ThrottledLog, declare_parameters, log_parameters,
                                      run_node)
 
 from .live import LiveOptimizer, StreamSettings

@@ -33,10 +33,13 @@ def answer_ctrl_c():
     """Make SIGINT raise KeyboardInterrupt whatever the parent left. A background job of a
     non-interactive shell (``cmd &`` in a script, a CI runner) starts with SIGINT and SIGQUIT
     ignored, every child inherits that, and a launcher would then never stop on Ctrl-C."""
-    if threading.current_thread() is not threading.main_thread():
-        return  # only the main thread may set handlers (and receives the signal)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    _answer_ctrl_c_with(signal.default_int_handler)
+
+
+def _answer_ctrl_c_with(handler):
+    if threading.current_thread() is threading.main_thread():  # only it may set handlers
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.signal(signal.SIGINT, handler)
 
 
 class DeferredCtrlC:
@@ -51,16 +54,13 @@ class DeferredCtrlC:
 
     def __init__(self):
         self.pressed = False
-        if threading.current_thread() is threading.main_thread():
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-            signal.signal(signal.SIGINT, self._record)
+        _answer_ctrl_c_with(self._record)
 
     def _record(self, signum, frame):
         self.pressed = True
 
     def release(self):
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, signal.default_int_handler)
+        answer_ctrl_c()
 
 
 def die_with_parent(signum=signal.SIGTERM):
@@ -86,13 +86,14 @@ def start_node(module_name, args=None):
     loops). From rclpy's start until the node is built, it is deferred (node_support.run_node).
     """
     die_with_parent()
-    if threading.current_thread() is threading.main_thread():
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-        signal.signal(signal.SIGINT, _stop_at_once)
+    _answer_ctrl_c_with(lambda signum, frame: exit_process(0))
     importlib.import_module(module_name).main(args)
 
 
-def _stop_at_once(signum, frame):
+def exit_process(status):
+    """End the process with ``status`` at once, after flushing its output: the interpreter's own
+    teardown of torch and rclpy took 1.5-2.5 s after a clean stop on a loaded 2-core machine,
+    beyond the launcher's stop budget (egomocap.graph.STOP_TIMEOUT_S) under heavier load."""
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(0)
+    os._exit(status)

@@ -1,6 +1,5 @@
 """Helpers shared by the graph's nodes (rclpy only; the cores stay ROS-free)."""
 
-import os
 import re
 import signal
 import sys
@@ -92,7 +91,7 @@ def run_node(node_class, args=None):
     from ego_msgs_py.lifetime import DeferredCtrlC, die_with_parent
 
     die_with_parent()  # a launcher that dies, however, takes its nodes with it
-    ctrl_c = DeferredCtrlC()  # a Ctrl-C while the node starts (loading a model, say) stops it after
+    ctrl_c = DeferredCtrlC()  # a Ctrl-C while the node starts (loading a model, say) stops it once built
     rclpy.init(args=args)
     try:
         node = node_class()
@@ -128,12 +127,3 @@ def _ignore_further_ctrl_c():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except KeyboardInterrupt:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def exit_process(status):
-    """End the process with ``status`` at once, after flushing its output: the interpreter's own
-    teardown of torch and rclpy took 1.5-2.5 s after a clean stop on a loaded 2-core machine,
-    beyond the launcher's stop budget (egomocap.graph.STOP_TIMEOUT_S) under heavier load."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(status)

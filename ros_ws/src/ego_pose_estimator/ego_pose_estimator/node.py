@@ -23,7 +23,8 @@ from sensor_msgs.msg import CompressedImage, Image
 
 from ego_msgs_py import convert, topics
 from ego_msgs_py.latest import NewestQueue
-from ego_msgs_py.node_support import (ParameterError, ThrottledLog, declare_parameters, exit_process, log_parameters,
+from ego_msgs_py.lifetime import exit_process
+from ego_msgs_py.node_support import (ParameterError, ThrottledLog, declare_parameters, log_parameters,
                                      run_node)
 
 # Mirrored in config/pose_estimator.yaml (a test keeps the two equal).
