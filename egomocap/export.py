@@ -21,12 +21,13 @@ local rotation is Rz Rx Ry applied to column vectors, a child at parent + parent
 x OFFSET). A joint carries one rotation for all its children, so each branch of the torso starts
 at a helper joint of its own (Spine, the collars) at zero offset.
 
-Every OFFSET is fixed, so the exported pose is the rigid skeleton: bone lengths from
-:class:`BoneLengthEstimator` frozen over the capture's first 5 s (over all of it when shorter),
-the spine (hip centre -> Neck) and pelvis (R_hip -> L_hip) as their medians over the same frames,
-and each frame :func:`fit_rigid` of the pose to them. Frames before the skeleton froze get the
-frozen skeleton as well: they may differ from the recording by more than later ones where the live
-estimate of the lengths was still settling. The rest pose (all rotations zero) is a T-pose facing
+Every OFFSET is fixed, so the exported pose is the rigid skeleton, and each frame is
+:func:`fit_rigid` of the pose to it. The skeleton is the one the optimiser froze when the
+recording holds its rigid output (:func:`recorded_skeleton`: then the frames after the freeze are
+exported as recorded), else bone lengths, spine (hip centre -> Neck) and pelvis (R_hip -> L_hip)
+measured by :class:`BoneLengthEstimator` over the capture's first 5 s (all of it when shorter).
+Frames before the optimiser's skeleton froze get the frozen skeleton as well: they differ from the
+recording, where the lengths were still the optimised poses' own. The rest pose (all rotations zero) is a T-pose facing
 BVH +Z. Each joint's world rotation is its bone frame now times its bone frame in the rest pose,
 inverted (:mod:`ego_msgs_py.bone_frames`: twist from the limb's hinge and the body), which takes
 the rest OFFSET of its child onto the fitted bone exactly: forward kinematics gives back the fitted
@@ -36,12 +37,15 @@ finite pose (the first one for leading frames), so that timing stays right.
 
 import numpy as np
 
-from ego_global_optimizer.rigid import BoneLengthEstimator, fit_rigid, torso_lengths
+from ego_global_optimizer.rigid import MEASURE_NAMES, BoneLengthEstimator, fit_rigid, skeleton_measures
 from ego_msgs_py.bone_frames import aligned_frames, bone_frames
-from ego_msgs_py.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
+from ego_msgs_py.skeleton import BONES, JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
 
 FORMATS = ("bvh", "csv")
 FREEZE_AFTER_S = 5.0
+RECORDED_SKELETON_FRAMES = 25  # frames of one skeleton that show a recording of rigid output
+# The measures a rigid pose holds: all but the shoulder -> hip links, which bend with the spine.
+RIGID_MEASURES = [k for k, name in enumerate(MEASURE_NAMES) if not name.endswith("_hip")]
 CHANNEL_ORDER = ("Z", "X", "Y")
 # ROS world (x, y, z) -> BVH (X, Y, Z) = (x, z, -y), before the scale to centimetres.
 ROS_TO_BVH = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -104,19 +108,38 @@ def write_csv(path, stamps, joints):
 
 # --------------------------------------------------------------------------------- BVH
 
+def recorded_skeleton(joints):
+    """The skeleton that a recording of the optimiser's rigid output was fitted to: the fixed
+    measures (limb and neck -> shoulder bones, spine, pelvis; to 1e-6 m) shared by the most finite frames, as (lengths (15,),
+    spine_m, pelvis_m); None when fewer than RECORDED_SKELETON_FRAMES share one (a recording of
+    non-rigid poses, or too short)."""
+    finite = joints[np.isfinite(joints).all(axis=(1, 2))]
+    if not len(finite):
+        return None
+    exact = skeleton_measures(finite)
+    measures = np.round(exact[:, RIGID_MEASURES], 6)
+    values, counts = np.unique(measures, axis=0, return_counts=True)
+    if counts.max() < RECORDED_SKELETON_FRAMES:
+        return None
+    mean = exact[(measures == values[counts.argmax()]).all(axis=1)].mean(axis=0)  # shoulder -> hip: unused
+    return np.concatenate([[0.0], mean[:len(BONES)]]), float(mean[-2]), float(mean[-1])
+
+
 def rigid_skeleton(stamps, joints):
-    """(bone lengths (15,), spine_m, pelvis_m) from the finite frames of the first FREEZE_AFTER_S."""
+    """(bone lengths (15,), spine_m, pelvis_m): the recorded skeleton, else measured over the
+    finite frames of the first FREEZE_AFTER_S (all of them when the capture is shorter)."""
+    recorded = recorded_skeleton(joints)
+    if recorded is not None:
+        return recorded
     estimator = BoneLengthEstimator(freeze_after_s=FREEZE_AFTER_S)
-    used = []
-    for stamp, pose in zip(stamps, joints):
-        if np.isfinite(pose).all():
-            used.append(pose)
-            if estimator.update(pose, stamp):
-                break
-    if not used:
+    finite = [(stamp, pose) for stamp, pose in zip(stamps, joints) if np.isfinite(pose).all()]
+    if not finite:
         raise ValueError("no frame with all 15 joints finite to export")
-    lengths = estimator.lengths if estimator.frozen else estimator.freeze()
-    return (lengths,) + torso_lengths(np.asarray(used))
+    for stamp, pose in finite:
+        if estimator.update(pose, stamp):
+            break
+    lengths, (spine_m, pelvis_m) = estimator.freeze()
+    return lengths, spine_m, pelvis_m
 
 
 def rest_pose(lengths, spine_m, pelvis_m):

@@ -96,6 +96,24 @@ def test_bvh_of_a_body_turning_on_the_spot_round_trips(tmp_path):
     assert frame_time == pytest.approx(1.0 / 30.0)
 
 
+def test_bvh_of_the_optimisers_rigid_output_gives_it_back_as_recorded_after_the_freeze(tmp_path):
+    from ego_global_optimizer.rigid import AvatarStream
+
+    truth = np.concatenate([_walk(), _walk()[::-1], _walk()])  # 8.6 s
+    noisy = truth + np.random.default_rng(0).normal(0.0, 0.015, truth.shape)
+    stream = AvatarStream()
+    poses = [stream.pose(t / FPS, frame, frame) for t, frame in enumerate(noisy)]
+    published = np.array([p.world for p in poses])
+    rigid = np.array([p.rigid for p in poses])
+    assert 0 < rigid.argmax() < len(rigid) - 25
+    fitted = write_bvh(tmp_path / "rigid.bvh", np.arange(len(published)) / FPS, published)
+    positions, _ = read_bvh(tmp_path / "rigid.bvh")
+    back = np.stack([_bvh_to_ros(positions[name]) for name in JOINT_NAMES], axis=1)
+    assert np.abs(back - fitted).max() < 1e-5
+    assert np.abs(back[rigid] - published[rigid]).max() < 1e-5  # the recorded skeleton, not a new estimate
+    assert np.abs(back[~rigid] - published[~rigid]).max() > 1e-3  # before the freeze: fitted to it
+
+
 def test_csv_round_trip_with_an_empty_frame(tmp_path):
     joints = _walk()[:5].copy()
     joints[2, 4, 0] = np.nan

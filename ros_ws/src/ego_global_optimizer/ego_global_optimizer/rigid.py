@@ -1,12 +1,14 @@
 """A rigid skeleton for avatars: bone lengths fixed once per wearer, and poses fitted to them.
 
 :class:`BoneLengthEstimator` is fed the optimised world joints frame by frame and settles each
-bone's length (indexed by child joint, as ``skeleton.bone_lengths``) as the median over the frames
-where both of its ends are finite and confident; the lengths freeze once the stream's first
-``freeze_after_s`` seconds have passed, as soon as every bone has ``min_frames`` such samples (a
-stream that is too short or too unsure of some bone keeps collecting, 14 floats a frame, until it
-has them; :meth:`BoneLengthEstimator.freeze` ends that early). Lengths can be given instead, or a
-wearer height from which the standard skeleton is scaled.
+bone's length (indexed by child joint, as ``skeleton.bone_lengths``) and the torso's two measures
+(``spine_m``: hip centre -> Neck; ``pelvis_m``: R_hip -> L_hip) as the medians over the frames where
+their joints are finite and confident; they freeze once the stream's first ``freeze_after_s``
+seconds have passed, as soon as each has ``min_frames`` such samples (a stream that is too short
+or too unsure of some bone keeps collecting, 16 floats a frame, until it has them;
+:meth:`BoneLengthEstimator.freeze` ends that early). The limb lengths can be given instead, or a
+wearer height from which the standard skeleton is scaled; the torso is measured either way (the
+Mo2Cap2 release gives no standard torso).
 
 In :func:`fit_rigid` the Neck and the hips stay where observed; each arm (Neck -> shoulder ->
 elbow -> wrist) and leg (hip -> knee -> ankle -> foot) is the least-squares fit of its chain with
@@ -18,20 +20,27 @@ Measured on the CMU walk 02_01 (72 frames) with 20 mm Gaussian noise per joint (
 and the lengths the estimator gives there, mean over 3 seeds: the fit is 15.3 mm from the input and
 29.5 mm from the truth; the rebuild 24.6 mm and 36.5 mm. It converges in about 5 sweeps (``SWEEPS``).
 
-The torso is not rigid in the Mo2Cap2 skeleton: the shoulder -> hip links span the spine, which
-bends and stretches, so the hips keep their observed positions. An exporter whose skeleton has
-fixed offsets everywhere (BVH) passes ``spine_m`` (hip centre -> Neck) and ``pelvis_m`` (R_hip ->
-L_hip) too: then the hips lie at the observed hip centre, +-pelvis_m / 2 along the observed hip
-line, and the Neck at spine_m from the hip centre towards the observed Neck.
+The torso is not a bone chain in the Mo2Cap2 skeleton: the shoulder -> hip links span the spine,
+which bends, so they are not held. With ``spine_m`` and ``pelvis_m`` given, fit_rigid makes the
+torso rigid where a skeleton with fixed offsets everywhere (BVH, an avatar rig) needs it: the hips
+lie at the observed hip centre, +-pelvis_m / 2 along the observed hip line, and the Neck at spine_m
+from the hip centre towards the observed Neck; the spine still bends and twists against the hips.
 
-Frames with a non-finite joint are skipped: the estimator ignores the bones touching such a joint,
-fit_rigid returns NaN for the whole frame.
+:class:`AvatarStream` puts it together for one stream, as the optimiser node publishes it: until
+the skeleton freezes the optimised poses as they are (limbs fitted where their lengths are given),
+then every pose fitted to the frozen skeleton, torso included; each with its joints' orientations
+(:mod:`ego_msgs_py.bone_frames`), continuous over the stream.
+
+Frames with a non-finite joint are skipped: the estimator ignores the measures touching such a
+joint, fit_rigid returns NaN for the whole frame.
 """
+
+from dataclasses import dataclass
 
 import numpy as np
 
-from ego_msgs_py.bone_frames import body_frames
-from ego_msgs_py.skeleton import BONES, JOINT_INDEX, NUM_JOINTS, STANDARD_BONE_LENGTHS
+from ego_msgs_py.bone_frames import body_frames, bone_frames, quaternions_after
+from ego_msgs_py.skeleton import BONES, JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, STANDARD_BONE_LENGTHS
 
 # Standing height = shoulder -> hip + hip -> knee + knee -> ankle (taken as vertical) over the
 # share of the height between the shoulders (0.818) and the ankles (0.039; Drillis & Contini's
@@ -55,13 +64,30 @@ def _checked_lengths(lengths, name="lengths"):
     return np.concatenate([[0.0], lengths[1:]])
 
 
-class BoneLengthEstimator:
-    """Bone lengths (15,) of one wearer: estimated from the stream, given, or scaled from a height.
+# The measures the estimator collects: the 14 bones (child, parent), then the torso's spine and
+# pelvis, each with the joints that must be usable for a sample.
+_I = JOINT_INDEX
+MEASURES = tuple((child, parent) for child, parent in BONES) + (
+    (_I["Neck"], _I["R_hip"], _I["L_hip"]), (_I["R_hip"], _I["L_hip"]))
+MEASURE_NAMES = tuple(f"{JOINT_NAMES[p]}->{JOINT_NAMES[c]}" for c, p in BONES) + ("spine", "pelvis")
 
-    ``update(joints, stamp_s, confidence)`` once per frame; ``lengths`` is None until every bone
-    has a sample, then the running medians, then the frozen lengths (``frozen`` True). With
-    ``lengths`` or ``height_m`` given, nothing is estimated: frozen from the start, updates ignored.
-    A bone's sample counts when both ends are finite and have confidence >= ``min_confidence``.
+
+def skeleton_measures(joints):
+    """The 16 measures (..., 16) of poses (..., 15, 3): bone lengths in BONES order, spine, pelvis."""
+    hip_centre = (joints[..., _I["R_hip"], :] + joints[..., _I["L_hip"], :]) / 2.0
+    bones = [joints[..., c, :] - joints[..., p, :] for c, p in BONES]
+    torso = [joints[..., _I["Neck"], :] - hip_centre, joints[..., _I["L_hip"], :] - joints[..., _I["R_hip"], :]]
+    return np.linalg.norm(np.stack(bones + torso, axis=-2), axis=-1)
+
+
+class BoneLengthEstimator:
+    """The rigid skeleton of one wearer: bone ``lengths`` (15,) and ``torso`` (spine_m, pelvis_m).
+
+    ``update(joints, stamp_s, confidence)`` once per frame. Each of the 16 measures (MEASURES)
+    takes a sample when its joints are finite and have confidence >= ``min_confidence``. Until a
+    measure has a sample, ``lengths`` or ``torso`` is None; then they are the running medians, and
+    from the freeze on (``frozen`` True) fixed. ``lengths`` or ``height_m`` give the limb lengths
+    from the start instead; the torso is then still measured, and the freeze waits for it only.
     """
 
     def __init__(self, freeze_after_s=5.0, min_frames=25, min_confidence=0.5, lengths=None, height_m=None):
@@ -72,29 +98,48 @@ class BoneLengthEstimator:
         if not min_frames >= 1:
             raise ValueError(f"min_frames must be >= 1, got {min_frames}")
         self.freeze_after_s, self.min_frames, self.min_confidence = float(freeze_after_s), int(min_frames), min_confidence
-        self._first_stamp, self._samples, self._frozen = None, [[] for _ in BONES], None
+        self._first_stamp, self._samples, self._frozen = None, [[] for _ in MEASURES], None
+        self._given = None
         if height_m is not None:
             if not (np.isfinite(height_m) and height_m > 0):
                 raise ValueError(f"height_m must be a positive number of metres, got {height_m}")
-            self._frozen = STANDARD_BONE_LENGTHS * (height_m / STANDARD_HEIGHT_M)
+            self._given = STANDARD_BONE_LENGTHS * (height_m / STANDARD_HEIGHT_M)
         elif lengths is not None:
-            self._frozen = _checked_lengths(lengths)
+            self._given = _checked_lengths(lengths)
+        # With given limbs only the torso's samples decide the freeze.
+        self._needed = range(len(BONES), len(MEASURES)) if self._given is not None else range(len(MEASURES))
 
     @property
     def frozen(self):
         return self._frozen is not None
 
     @property
+    def given(self):
+        """Whether the limb lengths were given (``lengths`` or ``height_m``) rather than measured."""
+        return self._given is not None
+
+    def _medians(self):
+        return [np.median(s) if s else np.nan for s in self._samples]
+
+    @property
     def lengths(self):
         if self._frozen is not None:
-            return self._frozen.copy()
-        if not all(self._samples):
-            return None
-        return np.concatenate([[0.0], [np.median(s) for s in self._samples]])
+            return self._frozen[0].copy()
+        if self._given is not None:
+            return self._given.copy()
+        bones = self._medians()[:len(BONES)]
+        return None if np.isnan(bones).any() else np.concatenate([[0.0], bones])
+
+    @property
+    def torso(self):
+        if self._frozen is not None:
+            return self._frozen[1]
+        torso = self._medians()[len(BONES):]
+        return None if np.isnan(torso).any() else tuple(map(float, torso))
 
     @property
     def sample_counts(self):
-        """Samples so far per bone (14,), in the order of ``skeleton.BONES``."""
+        """Samples so far per measure (16,), in the order of MEASURES."""
         return np.array([len(s) for s in self._samples])
 
     def update(self, joints, stamp_s, confidence=None):
@@ -115,23 +160,25 @@ class BoneLengthEstimator:
             usable &= confidence >= self.min_confidence
         if self._first_stamp is None:
             self._first_stamp = float(stamp_s)
-        for samples, (child, parent) in zip(self._samples, BONES):
-            if usable[child] and usable[parent]:
-                samples.append(float(np.linalg.norm(joints[child] - joints[parent])))
-        if stamp_s - self._first_stamp >= self.freeze_after_s and min(map(len, self._samples)) >= self.min_frames:
+        values = skeleton_measures(np.where(usable[:, None], joints, 0.0))
+        for samples, ends, value in zip(self._samples, MEASURES, values):
+            if usable[list(ends)].all():
+                samples.append(float(value))
+        if (stamp_s - self._first_stamp >= self.freeze_after_s
+                and min(len(self._samples[k]) for k in self._needed) >= self.min_frames):
             self.freeze()
         return self.frozen
 
     def freeze(self):
-        """Freeze the lengths now, from the samples so far (at least one per bone)."""
+        """Freeze the skeleton now, from the samples so far (at least one per measure needed);
+        returns (lengths, (spine_m, pelvis_m))."""
         if self._frozen is None:
-            lengths = self.lengths
-            if lengths is None:
-                missing = [f"{p}->{c}" for (c, p), s in zip(BONES, self._samples) if not s]
-                raise ValueError(f"no confident sample of bone(s) {', '.join(missing)} (by child/parent index) "
-                                 "to freeze the bone lengths from")
-            self._frozen = lengths
-        return self._frozen.copy()
+            lengths, torso = self.lengths, self.torso
+            if lengths is None or torso is None:
+                missing = [MEASURE_NAMES[k] for k in self._needed if not self._samples[k]]
+                raise ValueError(f"no confident sample of {', '.join(missing)} to freeze the skeleton from")
+            self._frozen = (lengths, torso)
+        return self._frozen[0].copy(), self._frozen[1]
 
 
 def _unit(v):
@@ -205,16 +252,55 @@ def fit_rigid(joints, lengths, spine_m=None, pelvis_m=None, sweeps=SWEEPS):
     return fitted[0] if single else fitted
 
 
-def torso_lengths(joints):
-    """Median hip centre -> Neck distance and R_hip -> L_hip distance (m) over the finite frames
-    of ``joints`` (T, 15, 3): the ``spine_m`` and ``pelvis_m`` of a rigid torso."""
-    joints = np.asarray(joints, dtype=np.float64)
-    if joints.ndim != 3 or joints.shape[1:] != (NUM_JOINTS, 3):
-        raise ValueError(f"joints must have shape (T, {NUM_JOINTS}, 3), got {joints.shape}")
-    finite = joints[np.isfinite(joints).all(axis=(1, 2))]
-    if not len(finite):
-        raise ValueError("no finite frame to measure the torso from")
-    i = JOINT_INDEX
-    hip_centre = (finite[:, i["R_hip"]] + finite[:, i["L_hip"]]) / 2.0
-    return (float(np.median(np.linalg.norm(finite[:, i["Neck"]] - hip_centre, axis=-1))),
-            float(np.median(np.linalg.norm(finite[:, i["L_hip"]] - finite[:, i["R_hip"]], axis=-1))))
+@dataclass(frozen=True)
+class SkeletonSettings:
+    rigid: bool = True            # fit the published poses to the wearer's skeleton once it froze
+    freeze_after_s: float = 5.0   # measure the skeleton over the stream's first seconds
+    height_m: float = 0.0         # > 0: the wearer's height, the limbs scaled from the standard skeleton
+    min_confidence: float = 0.5   # heatmap peak a joint needs to count in the measurement
+
+    def __post_init__(self):
+        if not self.freeze_after_s >= 0:
+            raise ValueError(f"freeze_after_s must be >= 0 (got {self.freeze_after_s})")
+        if not (np.isfinite(self.height_m) and self.height_m >= 0):
+            raise ValueError(f"height_m must be a height in metres, or 0 to measure the wearer (got {self.height_m})")
+        if not 0 <= self.min_confidence <= 1:
+            raise ValueError(f"min_confidence must lie in [0, 1] (got {self.min_confidence})")
+
+
+@dataclass
+class AvatarPose:
+    world: np.ndarray               # (15, 3) world frame (NaN without a world pose)
+    local: np.ndarray               # (15, 3) camera frame
+    world_orientations: np.ndarray  # (15, 4) quaternions (x, y, z, w) of the joint frames in the world
+    local_orientations: np.ndarray  # (15, 4) the same in the camera frame
+    rigid: bool                     # fitted to the frozen skeleton
+
+
+class AvatarStream:
+    """One stream's avatar poses (module docstring): ``pose()`` once per optimised frame, in order."""
+
+    def __init__(self, settings=SkeletonSettings()):
+        self.settings = settings
+        self.skeleton = BoneLengthEstimator(settings.freeze_after_s, min_confidence=settings.min_confidence,
+                                            height_m=settings.height_m or None)
+        self._last = {"world": None, "local": None}
+
+    def pose(self, stamp_s, world, local, confidence=None):
+        """AvatarPose of one frame: its stamp (s), optimised world and local joints (15, 3) and
+        their confidences (15,) or None."""
+        frozen = self.skeleton.update(world, stamp_s, confidence) if np.isfinite(world).all() else self.skeleton.frozen
+        rigid = self.settings.rigid and frozen
+        posed = {}
+        for name, joints in (("world", world), ("local", local)):
+            joints = np.asarray(joints, dtype=np.float64)
+            if rigid:
+                lengths, (spine_m, pelvis_m) = self.skeleton.lengths, self.skeleton.torso
+                joints = fit_rigid(joints, lengths, spine_m, pelvis_m)
+            elif self.settings.rigid and self.skeleton.given:
+                joints = fit_rigid(joints, self.skeleton.lengths)
+            orientations = quaternions_after(bone_frames(joints), self._last[name])
+            if np.isfinite(orientations).all():
+                self._last[name] = orientations
+            posed[name] = (joints, orientations)
+        return AvatarPose(posed["world"][0], posed["local"][0], posed["world"][1], posed["local"][1], rigid)

@@ -24,8 +24,9 @@ metres); quaternions are (x, y, z, w) as geometry_msgs uses. Conventions:
   direction (a right upper arm pointing straight left through the chest, a thigh pointing straight up).
 
 Every rule is a continuous function of the positions away from those configurations, so no sign
-flips between frames; quaternions are made continuous in time by :func:`continuous_quaternions`
-(q and -q are the same rotation). Frames of non-finite poses are NaN.
+flips between frames; quaternions are made continuous in time (q and -q are the same rotation) by
+:func:`continuous_quaternions`, or frame by frame in a stream by :func:`quaternions_after`.
+Frames of non-finite poses are NaN.
 """
 
 import numpy as np
@@ -106,19 +107,28 @@ def bone_frames(joints):
     return frames
 
 
-def continuous_quaternions(rotations):
-    """Rotation matrices (T, ..., 3, 3) -> quaternions (T, ..., 4) (x, y, z, w), each one's sign
-    chosen so that it is within 90 degrees (4D) of the last finite one before it in time."""
+def quaternions_after(rotations, previous=None):
+    """Rotation matrices (..., 3, 3) -> quaternions (..., 4) (x, y, z, w), each one's sign chosen
+    so that it is within 90 degrees (4D) of ``previous`` (..., 4) where that is finite: one step
+    of :func:`continuous_quaternions`, for a stream. NaN where a rotation is not finite."""
     rotations = np.asarray(rotations, dtype=np.float64)
     finite = np.isfinite(rotations).all(axis=(-2, -1))
     q = np.full(rotations.shape[:-2] + (4,), np.nan)
     q[finite] = matrix_to_quaternion(rotations[finite])
+    if previous is not None:
+        q[np.sum(q * previous, axis=-1) < 0] *= -1.0  # NaN compares False: no flip
+    return q
+
+
+def continuous_quaternions(rotations):
+    """Rotation matrices (T, ..., 3, 3) -> quaternions (T, ..., 4) (x, y, z, w), each one's sign
+    chosen so that it is within 90 degrees (4D) of the last finite one before it in time."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    q = np.empty(rotations.shape[:-2] + (4,))
     last = None
     for t in range(len(q)):
-        if last is not None:
-            flip = np.sum(q[t] * last, axis=-1) < 0
-            q[t][flip] *= -1.0
-        last = np.where(np.isfinite(q[t]), q[t], last if last is not None else np.nan)
+        q[t] = quaternions_after(rotations[t], last)
+        last = q[t] if last is None else np.where(np.isfinite(q[t]), q[t], last)
     return q
 
 
