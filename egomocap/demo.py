@@ -9,7 +9,9 @@
 4. ``bag play`` of the bag at its recorded timing, a separate process;
 5. the live /ego/global_pose against the ground truth with the benchmark's metrics, the
    latency of each frame (image received -> its /ego/global_pose received, both at the
-   recorder) and a PNG of the trajectory.
+   recorder) and a PNG of the trajectory;
+6. the capture as ``capture.bvh`` for avatar tools (`egomocap export`), and how rigid and well
+   oriented the published skeleton was after its first 5 s.
 
 :func:`live_run` (steps 2-4) and :func:`live_results` (step 5) also serve ``egomocap bench``'s
 latency figures and the integration test.
@@ -30,7 +32,8 @@ from egomocap.dataset import FPS
 
 DEMO_CLIP = Path("mocap") / "cmu_asfamc" / "subjects" / "02" / "02_10.amc"  # in the repository data
 DEMO_SECONDS = 20.0
-RECORDED_TOPICS = (topics.GLOBAL_POSE, topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_SKELETON, topics.HEATMAPS,
+RECORDED_TOPICS = (topics.GLOBAL_POSE, topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_JOINTS, topics.GLOBAL_SKELETON,
+                   topics.HEATMAPS,
                    topics.LOCAL_POSE, topics.DIAGNOSTICS, topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)
 PLAYED_TOPICS = (topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)
 METRIC_KEYS = ("global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm")
@@ -182,6 +185,10 @@ def summary_table(summary):
     rows += [(key, f"{summary[key]:.1f}") for key in METRIC_KEYS if summary.get(key) is not None]
     rows += [(key.replace("_", " "), f"{summary[key]:.1f}" if summary[key] is not None else "n/a")
              for key in ("latency_ms_p50", "latency_ms_p95", "latency_ms_max")]
+    skeleton = summary.get("skeleton_after_5_s")
+    if skeleton:
+        rows += [("bone length std after 5 s (mm, largest)", f"{skeleton['bone_length_std_mm_max']:.3f}"),
+                 ("bone axis error after 5 s (deg, p99)", f"{skeleton['orientation_error_deg_p99']:.3f}")]
     width = max(len(name) for name, _ in rows)
     lines = [f"| {'live run: ' + summary['clip']:<{width}} | value |", f"|{'-' * (width + 2)}|-------|"]
     lines += [f"| {name:<{width}} | {value} |" for name, value in rows]
@@ -190,6 +197,7 @@ def summary_table(summary):
 
 def run_demo(out, mocap=None, calibration=None, seconds=DEMO_SECONDS, progress=print):
     from egomocap.bags import make_bag
+    from egomocap.export import recording_poses, rigidity_figures, write_bvh
     from egomocap.paths import REPOSITORY_DATA, default_calibration
     from egomocap.plots import trajectory_with_skeletons
     from egomocap.ros_env import claim_domain_id, localhost_environment
@@ -220,14 +228,17 @@ def run_demo(out, mocap=None, calibration=None, seconds=DEMO_SECONDS, progress=p
                "frames_in": int(len(results.stamps_in)), "global_pose_msgs": len(results.stamps_out),
                "frames_without_pose": int((~finite).sum()),
                **{key: results.metrics.get(key) for key in METRIC_KEYS},
-               **latency_figures(results.latency_ms),
-               "seconds": round(time.monotonic() - began, 1)}
+               **latency_figures(results.latency_ms)}
+    stamps, joints, orientations = recording_poses(run.recording)
+    write_bvh(out / "capture.bvh", stamps, joints)
+    summary["skeleton_after_5_s"] = rigidity_figures(stamps, joints, orientations)
+    summary["seconds"] = round(time.monotonic() - began, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     trajectory_with_skeletons(results.gt, {"live /ego/global_pose": results.world}, out / "trajectory.png", every=50,
                               title=f"egomocap demo: {mocap.stem}, live output against ground truth")
     progress(summary_table(summary))
     progress(f"demo: {summary['seconds']:.0f} s in all; {out / 'summary.json'}, {out / 'trajectory.png'}, "
-             f"{run.recording}")
+             f"{out / 'capture.bvh'}, {run.recording}")
     return summary
 
 

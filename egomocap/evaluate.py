@@ -37,7 +37,7 @@ from egomocap.metrics import GLOBAL_WINDOW, globally_aligned, pose_metrics
 from egomocap.slam_sim import SlamNoise, simulate_slam
 
 MODELS = Path(ego_global_optimizer.__file__).parent / "models"
-METHODS = ("slam", "slam_smooth", "ours", "no_local_opt", "no_global_opt", "no_prior", "gmm_prior",
+METHODS = ("slam", "slam_smooth", "ours", "ours_rigid", "no_local_opt", "no_global_opt", "no_prior", "gmm_prior",
            "single_frame_vae", "gru_vae", "mlp_vae", "conventional_reproj")
 ABLATION_PRIORS = {"gmm_prior": "gmm", "single_frame_vae": "single_frame", "gru_vae": "gru", "mlp_vae": "mlp"}
 METRIC_KEYS = ("global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm")
@@ -49,7 +49,8 @@ PAPER_ROWS = {  # METHOD_FACTS.md: Global / PA / BA on the paper's dataset, for 
     "conventional_reproj": (128.2, 89.97, 67.99),
 }
 LABELS = {
-    "slam": "+SLAM", "slam_smooth": "+SLAM+Smooth", "ours": "Ours", "no_local_opt": "w/o local optim.",
+    "slam": "+SLAM", "slam_smooth": "+SLAM+Smooth", "ours": "Ours", "ours_rigid": "Ours, rigid skeleton (published)",
+    "no_local_opt": "w/o local optim.",
     "no_global_opt": "w/o global optim.", "no_prior": "w/o motion prior", "gmm_prior": "GMM prior",
     "single_frame_vae": "single-frame VAE", "gru_vae": "GRU (VIBE/MEVA-style) VAE", "mlp_vae": "MLP VAE",
     "conventional_reproj": "conventional reprojection",
@@ -374,11 +375,26 @@ def method_setup(method, settings, priors):
     return config, local, world
 
 
-def run_method(method, inputs, camera, settings, priors):
+def rigid_poses(world, heatmaps, fps=FPS):
+    """The world poses (T, 15, 3) of "ours" as the optimiser node publishes them: one stream of
+    :class:`~ego_global_optimizer.rigid.AvatarStream`, fitted to the rigid skeleton after 5 s."""
+    from ego_global_optimizer.live import heatmap_confidence
+    from ego_global_optimizer.rigid import AvatarStream
+
+    stream = AvatarStream()
+    return np.stack([stream.pose(t / fps, pose, pose, heatmap_confidence(maps)).world
+                     for t, (pose, maps) in enumerate(zip(world, heatmaps))])
+
+
+def run_method(method, inputs, camera, settings, priors, done=None):
     """World poses (T, 15, 3) of one method, its per-segment timings (ms) and the odometry scale
-    it used per frame (None for the baselines)."""
+    it used per frame (None for the baselines). ``done``: the outputs of methods run on the same
+    inputs already, by name ("ours_rigid" takes those of "ours" from it)."""
     from ego_global_optimizer.optimizer import optimize_sequence
 
+    if method == "ours_rigid":
+        world, timing, scale = (done or {}).get("ours") or run_method("ours", inputs, camera, settings, priors)
+        return rigid_poses(world, inputs.heatmaps), timing, scale
     scale_mode = settings.optimizer.scale_mode
     if method == "slam":
         return slam_baseline(inputs, scale_mode, settings.optimizer.scale_noise_m), [], None
@@ -426,9 +442,9 @@ def _evaluate_clips_job(job):
         if inputs is None:
             continue
         for results, settings in zip(per_candidate, candidates):
-            predictions, metrics, timings, scored, scales = {}, {}, {}, {}, {}
+            predictions, metrics, timings, scored, scales, done = {}, {}, {}, {}, {}, {}
             for method in methods:
-                world, timing, scale = run_method(method, inputs, camera, settings, priors)
+                world, timing, scale = done[method] = run_method(method, inputs, camera, settings, priors, done)
                 metrics[method], scored[method] = clip_metrics(world, inputs)
                 timings[method] = timing
                 if scale is not None:

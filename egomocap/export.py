@@ -66,19 +66,43 @@ END_SITES = {"R_foot": FOOT_END_M, "L_foot": FOOT_END_M, "R_wrist": WRIST_END_M,
 # --------------------------------------------------------------------------------- input
 
 def recording_poses(path):
-    """(stamps_s (T,), joints (T, 15, 3)) of /ego/global_pose in a rosbag2, in stamp order."""
+    """(stamps_s (T,), joints (T, 15, 3), orientations (T, 15, 4)) of /ego/global_pose in a
+    rosbag2, in stamp order; NaN for a message without poses (no camera pose known yet)."""
     from ego_msgs_py import convert, topics
 
     from egomocap.bags import read_messages
 
-    stamps, joints = [], []
+    stamps, joints, orientations = [], [], []
     for _, msg in read_messages(path, topics.GLOBAL_POSE):
         stamps.append(convert.stamp_to_seconds(msg.header.stamp))
-        joints.append(convert.pose_array_to_joints(msg))
+        empty = not msg.poses
+        joints.append(np.full((NUM_JOINTS, 3), np.nan) if empty else convert.pose_array_to_joints(msg))
+        orientations.append(np.full((NUM_JOINTS, 4), np.nan) if empty else convert.pose_array_to_orientations(msg))
     if not stamps:
         raise ValueError(f"bag {path}: no message on {topics.GLOBAL_POSE}")
     order = np.argsort(stamps, kind="stable")
-    return np.asarray(stamps)[order], np.asarray(joints)[order]
+    return np.asarray(stamps)[order], np.asarray(joints)[order], np.asarray(orientations)[order]
+
+
+def rigidity_figures(stamps, joints, orientations, after_s=FREEZE_AFTER_S):
+    """How rigid and well oriented poses are over the frames ``after_s`` past the first: the
+    largest std (mm) of a fixed bone's length (limbs, Neck -> shoulders), and the 99th percentile
+    of the angle (degrees) between each limb joint's x axis and its bone."""
+    from ego_msgs_py.transforms import quaternion_to_matrix
+
+    later = (stamps - stamps[0] >= after_s - 1e-6) & np.isfinite(joints).all(axis=(1, 2))
+    if not later.any():
+        raise ValueError(f"no finite pose {after_s:g} s or more after the first")
+    fixed = [k for k, name in enumerate(MEASURE_NAMES[:len(BONES)]) if not name.endswith("_hip")]
+    std_mm = 1000.0 * skeleton_measures(joints[later])[:, fixed].std(axis=0)
+    i = JOINT_INDEX
+    limbs = [(i[side + a], i[side + b]) for side in ("R_", "L_") for a, b in
+             (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"), ("ankle", "foot"))]
+    x_axes = quaternion_to_matrix(orientations[later][:, [a for a, _ in limbs]])[..., :, 0]
+    bones = np.stack([joints[later][:, b] - joints[later][:, a] for a, b in limbs], axis=1)
+    cosine = np.sum(x_axes * bones, axis=-1) / np.linalg.norm(bones, axis=-1)
+    return {"frames": int(later.sum()), "bone_length_std_mm_max": float(std_mm.max()),
+            "orientation_error_deg_p99": float(np.percentile(np.degrees(np.arccos(np.clip(cosine, -1, 1))), 99))}
 
 
 def prediction_poses(path, method, fps):
@@ -267,7 +291,7 @@ def add_export_command(commands):
 
 def _run_export(args):
     if args.recording is not None:
-        stamps, joints = recording_poses(args.recording)
+        stamps, joints, _ = recording_poses(args.recording)
     else:
         stamps, joints = prediction_poses(args.predictions, args.method, args.fps)
     if args.format == "csv":

@@ -144,6 +144,39 @@ def test_joints_pose_array_round_trip():
         convert.joints_to_pose_array(joints[:, :2])
 
 
+def test_pose_array_orientations_and_the_joint_point_cloud_round_trip():
+    rng = np.random.default_rng(3)
+    joints, confidence = rng.normal(size=(15, 3)), rng.uniform(size=15)
+    q = rng.normal(size=(15, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[4] = np.nan  # no orientation: the identity
+    header = convert.make_header(12.5, "world")
+    msg = deserialize_message(serialize_message(convert.joints_to_pose_array(joints, header, q)), type(
+        convert.joints_to_pose_array(joints)))
+    np.testing.assert_array_equal(convert.pose_array_to_joints(msg), joints)
+    back = convert.pose_array_to_orientations(msg)
+    np.testing.assert_array_equal(back[np.arange(15) != 4], q[np.arange(15) != 4])
+    np.testing.assert_array_equal(back[4], [0.0, 0.0, 0.0, 1.0])
+    with pytest.raises(MessageError, match=r"orientations must have shape \(15, 4\)"):
+        convert.joints_to_pose_array(joints, header, q[:, :3])
+
+    cloud = convert.joints_to_point_cloud(joints, confidence, header)
+    assert [f.name for f in cloud.fields] == ["x", "y", "z", "confidence", "joint"]
+    assert (cloud.width, cloud.height, cloud.point_step, cloud.header.frame_id) == (15, 1, 20, "world")
+    cloud = deserialize_message(serialize_message(cloud), type(cloud))
+    xyz, conf, index = convert.point_cloud_to_joints(cloud)
+    np.testing.assert_allclose(xyz, joints, atol=1e-6)
+    np.testing.assert_allclose(conf, confidence, atol=1e-7)
+    np.testing.assert_array_equal(index, np.arange(15))
+    empty = convert.joints_to_point_cloud(np.full((15, 3), np.nan), confidence, header)
+    assert empty.width == 0 and len(convert.point_cloud_to_joints(empty)[0]) == 0
+    cloud.fields = cloud.fields[:4]
+    with pytest.raises(MessageError, match="are not the joint cloud's"):
+        convert.point_cloud_to_joints(cloud)
+    with pytest.raises(MessageError, match=r"confidence must have shape \(15,\)"):
+        convert.joints_to_point_cloud(joints, confidence[:3])
+
+
 def test_marker_array_spheres_bones_and_confidence_colours():
     joints = RNG.normal(size=(15, 3))
     confidence = np.linspace(0, 1, 15)

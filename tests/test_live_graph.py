@@ -48,14 +48,14 @@ def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
 
     offline_dir = tmp_path / "offline"
     subprocess.run([sys.executable, "-m", "egomocap.cli", "eval", "--mocap", str(CLIP), "--max-frames", str(FRAMES),
-                    "--methods", "ours", "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "1",
+                    "--methods", "ours", "ours_rigid", "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "1",
                     "--out", str(offline_dir / "REPORT.json"), "--save-predictions", str(offline_dir)],
                    check=True, capture_output=True, timeout=600)
     offline = np.load(next(offline_dir.glob("*.npz")))
     np.testing.assert_allclose(live.gt, offline["gt_global"], atol=1e-6)
-    difference_mm = 1000 * np.linalg.norm(live.world - offline["ours"], axis=-1)
+    difference_mm = 1000 * np.linalg.norm(live.world - offline["ours_rigid"], axis=-1)  # as published
     assert difference_mm.max() < 1.0, f"live differs from offline by up to {difference_mm.max():.3f} mm"
-    report = json.loads((offline_dir / "REPORT.json").read_text())["methods"]["ours"]
+    report = json.loads((offline_dir / "REPORT.json").read_text())["methods"]["ours_rigid"]
     for key in METRIC_KEYS[:3]:
         assert live.metrics[key] == pytest.approx(report[key], abs=1.0), key
     figures = latency_figures(live.latency_ms)

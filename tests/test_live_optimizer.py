@@ -195,3 +195,31 @@ def test_warm_up_leaves_no_trace_in_the_stream(camera, priors, walk):
                                 OptimizerConfig())
     np.testing.assert_allclose(np.stack([r.world for r in results]), offline.world, atol=1e-6)
     assert live.counts["frames_out"] == 20
+
+
+def test_each_stream_is_published_rigid_once_its_skeleton_froze_with_orientations_and_confidence(camera, priors,
+                                                                                                   walk):
+    from ego_global_optimizer.live import heatmap_confidence
+    from ego_global_optimizer.rigid import AvatarStream, SkeletonSettings, skeleton_measures
+
+    clock = Clock()
+    skeleton = SkeletonSettings(freeze_after_s=0.2)  # the estimator's 25 samples a measure decide: frame 24
+    live = LiveOptimizer(SequenceOptimizer(camera, *priors, OptimizerConfig()), StreamSettings(), clock, skeleton)
+    results = feed(live, walk, range(36), clock) + drain(live, clock)
+    walk_again = dict(walk, stamps=walk["stamps"] + 60.0)  # after the idle flush: a new stream, measured afresh
+    again = feed(live, walk_again, range(30), clock) + drain(live, clock)
+    assert [r.rigid for r in results] == [False] * 24 + [True] * 12
+    assert [r.rigid for r in again] == [False] * 24 + [True] * 6
+    offline = optimize_sequence(camera, *priors, walk["heatmaps"], walk["init"], walk["slam"], OptimizerConfig())
+    avatar = AvatarStream(skeleton)
+    expected = [avatar.pose(walk["stamps"][i], offline.world[i], offline.local[i], heatmap_confidence(maps))
+                for i, maps in enumerate(walk["heatmaps"])]
+    for name in ("world", "local", "world_orientations", "local_orientations"):
+        np.testing.assert_allclose(np.stack([getattr(r, name) for r in results]),
+                                   np.stack([getattr(e, name) for e in expected]), atol=1e-6)
+    np.testing.assert_array_equal(results[0].confidence, heatmap_confidence(walk["heatmaps"][0]))
+    assert 0.9 < results[0].confidence.min() <= 1.0  # Gaussian heatmaps of peak 1
+    fixed = skeleton_measures(np.stack([r.world for r in results[24:]]))[:, [0, 1, 2, 3, 4, 5, 7, 8, 9, 11, 12, 13]]
+    assert fixed.std(axis=0).max() < 1e-9
+    figures = live.report()[2]
+    assert figures["frames_rigid"] == 18 and figures["skeleton_frozen"] == 0  # the second stream has been flushed

@@ -10,11 +10,13 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
+from ego_global_optimizer.live import heatmap_confidence
 from ego_global_optimizer.optimizer import OptimizerConfig, optimize_sequence
 from ego_global_optimizer.priors import load_motion_prior
+from ego_global_optimizer.rigid import AvatarStream, SkeletonSettings
 from ego_msgs_py import convert, topics
 from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
@@ -50,9 +52,10 @@ class Peer(InTestNode):
         self.local = self.node.create_publisher(PoseArray, topics.LOCAL_POSE, topics.qos(depth))
         self.odometry = self.node.create_publisher(Odometry, topics.CAMERA_ODOM, topics.qos(topics.ODOMETRY_DEPTH))
         self.received = {topics.GLOBAL_POSE: [], topics.LOCAL_POSE_OPTIMIZED: [], topics.GLOBAL_SKELETON: [],
-                         topics.DIAGNOSTICS: []}
+                         topics.GLOBAL_JOINTS: [], topics.DIAGNOSTICS: []}
         for topic, kind in ((topics.GLOBAL_POSE, PoseArray), (topics.LOCAL_POSE_OPTIMIZED, PoseArray),
-                            (topics.GLOBAL_SKELETON, MarkerArray), (topics.DIAGNOSTICS, DiagnosticArray)):
+                            (topics.GLOBAL_SKELETON, MarkerArray), (topics.GLOBAL_JOINTS, PointCloud2),
+                            (topics.DIAGNOSTICS, DiagnosticArray)):
             self.node.create_subscription(kind, topic, self.received[topic].append, topics.qos(200))
 
 
@@ -81,8 +84,10 @@ class Peer(InTestNode):
 
 
 def test_node_publishes_one_optimised_pose_per_frame_and_survives_bad_odometry(processes, walk):
+    # A wearer height given: the limbs are rigid from the first frame (a measured skeleton would
+    # freeze only after 5 s).
     node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}",
-                            "-p", "idle_flush_s:=0.5"])
+                            "-p", "idle_flush_s:=0.5", "-p", "wearer_height_m:=1.7"])
     processes.wait_for_output(node, "optimising")
     peer = Peer()
     stamps = T0 + np.arange(FRAMES) / 25.0
@@ -96,7 +101,21 @@ def test_node_publishes_one_optimised_pose_per_frame_and_survives_bad_odometry(p
         offline = optimize_sequence(walk["camera"], load_motion_prior("shipped", "local"),
                                     load_motion_prior("shipped", "global"), walk["heatmaps"][:20], walk["init"][:20],
                                     walk["cam_to_world"][:20], OptimizerConfig())
-        np.testing.assert_allclose(live, offline.world, atol=1e-4)  # torch threads may differ: sub-mm
+        avatar = AvatarStream(SkeletonSettings(height_m=1.7))
+        confidence = [heatmap_confidence(maps) for maps in walk["heatmaps"][:20]]
+        expected = [avatar.pose(stamps[i], offline.world[i], offline.local[i], confidence[i]) for i in range(20)]
+        np.testing.assert_allclose(live, [e.world for e in expected], atol=1e-4)  # torch threads may differ: sub-mm
+        assert peer.spin_until(lambda: all(len(peer.received[t]) == 20 for t in (
+            topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_JOINTS)), 5)
+        for topic, name in ((topics.GLOBAL_POSE, "world"), (topics.LOCAL_POSE_OPTIMIZED, "local")):
+            orientations = np.stack([convert.pose_array_to_orientations(m) for m in peer.received[topic][:20]])
+            np.testing.assert_allclose(orientations, [getattr(e, f"{name}_orientations") for e in expected], atol=1e-3)
+        clouds = [convert.point_cloud_to_joints(m) for m in peer.received[topics.GLOBAL_JOINTS]]
+        np.testing.assert_allclose(np.stack([c[0] for c in clouds]), live, atol=1e-5)  # float32 points
+        np.testing.assert_allclose(np.stack([c[1] for c in clouds]), confidence, atol=1e-6)
+        assert all((c[2] == np.arange(15)).all() for c in clouds)
+        assert [m.header.stamp for m in peer.received[topics.GLOBAL_JOINTS]] == \
+            [m.header.stamp for m in peer.received[topics.GLOBAL_POSE][:20]]
         assert peer.stamps(topics.GLOBAL_POSE) == pytest.approx(list(stamps[:20]), abs=1e-9)
         assert {m.header.frame_id for m in peer.received[topics.GLOBAL_POSE]} == {topics.WORLD_FRAME}
         assert {m.header.frame_id for m in peer.received[topics.LOCAL_POSE_OPTIMIZED]} == {topics.CAMERA_FRAME}
@@ -134,6 +153,7 @@ def test_bad_parameters_are_one_clear_line(processes):
 
     for args, message in ((["-p", "segment_length:=8"], "segment_length must be 10"),
                           (["-p", "pose_source:=gps"], "parameter 'pose_source' must be one of odometry, pose"),
+                          (["-p", "wearer_height_m:=-1.7"], "parameter 'wearer_height_m' must be a height in metres"),
                           (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "local_prior:=/no/such.pt"],
                            "motion prior /no/such.pt: cannot load")):
         result = subprocess.run([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}", *args],

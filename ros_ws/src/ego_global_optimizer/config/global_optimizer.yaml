@@ -20,6 +20,10 @@ ego_global_optimizer:
     threads: 1                # torch threads of the optimisation
     qos_depth: 50
     diagnostics_period_s: 1.0
+    rigid_skeleton: true      # after the freeze, publish poses fitted to the wearer's rigid skeleton
+    skeleton_freeze_after_s: 5.0  # the skeleton is measured over each stream's first seconds
+    wearer_height_m: 0.0      # > 0: the wearer's height (m), the limb lengths scaled from it
+    skeleton_min_confidence: 0.5  # heatmap peak a joint needs to count in the measurement
     local_weights:            # the local stage's energy terms (tuned on val by `egomocap tune`)
       reprojection: 0.16
       pose: 1.0

@@ -14,7 +14,10 @@ their topics; optimised frames out, each exactly once and in order.
   is flushed: its last frames are optimised and given out, and what comes next is a new stream;
 - stamps that jump back by more than ``stream_jump_s`` (a bag played again, a restarted camera)
   start a new stream, of frames and of odometry; a frame older than the previous one by less
-  than that cannot be optimised in order and is counted as out of order.
+  than that cannot be optimised in order and is counted as out of order;
+- each optimised frame is given out as :class:`~ego_global_optimizer.rigid.AvatarStream` poses it:
+  fitted to the wearer's rigid skeleton once that froze (the stream's first ``freeze_after_s``),
+  with joint orientations and each joint's confidence (its heatmap's peak).
 
 The ``add_*`` methods are called from subscription callbacks and only queue; :meth:`process` does
 the optimisation and is meant for one worker thread, so the subscriptions keep flowing while a
@@ -32,6 +35,7 @@ from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.skeleton import NUM_JOINTS
 
 from .odometry import FramePairer, OdometryBuffer
+from .rigid import AvatarStream, SkeletonSettings
 
 HEATMAPS_SHAPE = (NUM_JOINTS, MO2CAP2_CROP.heatmap_size, MO2CAP2_CROP.heatmap_size)
 
@@ -64,6 +68,15 @@ class LiveResult:
     pose_source: str            # tracked | interpolated | held | none
     scale: float
     paired_at: float            # clock time the frame was complete (both halves in)
+    confidence: np.ndarray      # (15,) each joint's heatmap peak, 0 where the heatmap has none
+    local_orientations: np.ndarray  # (15, 4) joint frames (x, y, z, w) in the camera frame
+    world_orientations: np.ndarray  # (15, 4) in the world; NaN with the world pose
+    rigid: bool                 # fitted to the stream's frozen skeleton
+
+
+def heatmap_confidence(heatmaps):
+    """Each joint's confidence (15,): its heatmap's peak value, 0 for a heatmap with no positive value."""
+    return np.maximum(heatmaps.reshape(len(heatmaps), -1).max(axis=1), 0.0).astype(np.float64)
 
 
 @dataclass
@@ -79,9 +92,11 @@ _NEW_STREAM = object()  # queue marker: flush the current stream before the fram
 
 
 class LiveOptimizer:
-    def __init__(self, optimizer, settings=StreamSettings(), clock=time.monotonic):
+    def __init__(self, optimizer, settings=StreamSettings(), clock=time.monotonic, skeleton=SkeletonSettings()):
         self.optimizer = optimizer  # SequenceOptimizer; touched only by process()
         self.settings = settings
+        self.skeleton = skeleton
+        self._avatar = AvatarStream(skeleton)  # touched only by process()
         self.clock = clock
         self._lock = threading.Lock()
         self._pairer = FramePairer()
@@ -89,7 +104,7 @@ class LiveOptimizer:
         self._queue = deque()
         self._last_paired = None       # stamp of the latest frame queued
         self._last_arrival = None      # clock time of the latest frame queued
-        self._sources = {}             # optimiser frame index -> (source, paired_at) until given out
+        self._sources = {}             # optimiser frame index -> its _Waiting until given out
         self._pushed = 0               # frames given to the optimiser in this stream
         self._given_out = 0
         self.counts = Counter()
@@ -188,7 +203,7 @@ class LiveOptimizer:
                 self.counts["streams"] += 1
                 continue
             frame, pose = item
-            self._sources[self._pushed] = (frame.source, frame.paired_at)
+            self._sources[self._pushed] = frame
             self._pushed += 1
             began = time.perf_counter()
             done = self.optimizer.push(frame.heatmaps, frame.local_pose, pose, stamp=frame.stamp)
@@ -236,16 +251,21 @@ class LiveOptimizer:
             self.counts["flushes"] += 1
         results = self._given(done)
         self._pushed = self._given_out = 0
+        self._avatar = AvatarStream(self.skeleton)
         return results
 
     def _given(self, frames):
         now = self.clock()
         out = []
         for frame in frames:
-            source, paired_at = self._sources.pop(frame.index)
-            out.append(LiveResult(frame.stamp, source, frame.local, frame.world, frame.pose_source, frame.scale,
-                                  paired_at))
-            self.wait_ms.append(1000.0 * (now - paired_at))
+            waiting = self._sources.pop(frame.index)
+            confidence = heatmap_confidence(waiting.heatmaps)
+            avatar = self._avatar.pose(frame.stamp, frame.world, frame.local, confidence)
+            out.append(LiveResult(frame.stamp, waiting.source, avatar.local, avatar.world, frame.pose_source,
+                                  frame.scale, waiting.paired_at, confidence, avatar.local_orientations,
+                                  avatar.world_orientations, avatar.rigid))
+            self.counts["frames_rigid"] += avatar.rigid
+            self.wait_ms.append(1000.0 * (now - waiting.paired_at))
             self.counts[f"pose_{frame.pose_source}"] += 1
         self._given_out += len(frames)
         self.counts["frames_out"] += len(frames)
@@ -288,6 +308,7 @@ class LiveOptimizer:
             "frames_without_odometry": counts["odometry_missing"] + counts["odometry_pending"],
             "frames_pose_interpolated": counts["pose_interpolated"], "frames_pose_held": counts["pose_held"],
             "frames_without_world_pose": counts["pose_none"], "streams_flushed": counts["flushes"],
+            "frames_rigid": counts["frames_rigid"], "skeleton_frozen": int(self._avatar.skeleton.frozen),
         }
         problems = []
         if lost:

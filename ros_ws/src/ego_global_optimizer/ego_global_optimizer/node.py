@@ -9,7 +9,13 @@ publishes for every frame, stamped with that frame's stamp:
 
 - ``/ego/global_pose`` (PoseArray, world frame; no poses when no camera pose was ever known),
 - ``/ego/local_pose/optimized`` (PoseArray, the source's camera frame),
-- ``/ego/global_skeleton`` (MarkerArray for RViz / Foxglove).
+- ``/ego/global_joints`` (PointCloud2: x, y, z, confidence, joint per joint, world frame; no points
+  when no camera pose was ever known),
+- ``/ego/global_skeleton`` (MarkerArray for RViz / Foxglove, coloured by confidence).
+
+The poses carry each joint's orientation (:mod:`ego_msgs_py.bone_frames`) and, from the end of
+each stream's first ``skeleton_freeze_after_s``, are fitted to the wearer's rigid skeleton
+(:class:`~ego_global_optimizer.rigid.AvatarStream`).
 
 ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) says every ``diagnostics_period_s`` what came
 in and went out: input rates, segment times, frames unmatched, out of order, without odometry.
@@ -25,7 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from ego_msgs_py import convert, topics
@@ -36,13 +42,16 @@ from ego_msgs_py.node_support import (ParameterError, ThrottledLog, declare_para
 from .live import LiveOptimizer, StreamSettings
 from .optimizer import OptimizerConfig, SequenceOptimizer
 from .priors import load_motion_prior
+from .rigid import SkeletonSettings
 
 _LOCAL_TERMS = ("reprojection", "pose", "smooth", "bone", "continuity")
 _GLOBAL_TERMS = ("pose", "smooth", "bone", "continuity")
+SKELETON_PARAMETERS = {"rigid": "rigid_skeleton", "freeze_after_s": "skeleton_freeze_after_s",
+                       "height_m": "wearer_height_m", "min_confidence": "skeleton_min_confidence"}
 
 
 def _default_parameters():
-    config, stream = OptimizerConfig(), StreamSettings()
+    config, stream, skeleton = OptimizerConfig(), StreamSettings(), SkeletonSettings()
     values = {
         "local_prior": "shipped",
         "global_prior": "shipped",
@@ -63,6 +72,7 @@ def _default_parameters():
         "qos_depth": topics.POSE_DEPTH,
         "diagnostics_period_s": 1.0,
     }
+    values.update({name: getattr(skeleton, field) for field, name in SKELETON_PARAMETERS.items()})
     values.update({f"local_weights.{t}": getattr(config.local_weights, t) for t in _LOCAL_TERMS})
     values.update({f"global_weights.{t}": getattr(config.global_weights, t) for t in _GLOBAL_TERMS})
     return values
@@ -75,8 +85,8 @@ DEFAULT_PARAMETERS = _default_parameters()
 
 
 def optimizer_config(values):
-    """OptimizerConfig and StreamSettings of the node's parameters; ParameterError naming the
-    first one the optimiser cannot use."""
+    """OptimizerConfig, StreamSettings and SkeletonSettings of the node's parameters;
+    ParameterError naming the first one the optimiser cannot use."""
     def checked(build, **kwargs):
         try:
             return build(**kwargs)
@@ -100,7 +110,12 @@ def optimizer_config(values):
                      local_weights=local, global_weights=world)
     stream = checked(StreamSettings, pose_tolerance_s=values["pose_tolerance_s"], pose_wait_s=values["pose_wait_s"],
                      idle_flush_s=values["idle_flush_s"], odometry_keep_s=values["odometry_keep_s"])
-    return config, stream
+    try:
+        skeleton = SkeletonSettings(**{field: values[name] for field, name in SKELETON_PARAMETERS.items()})
+    except ValueError as err:  # its message starts with the field's name: say the parameter's
+        field, rest = str(err).split(" ", 1)
+        raise ParameterError(f"parameter '{SKELETON_PARAMETERS[field]}' {rest}") from None
+    return config, stream, skeleton
 
 
 class GlobalOptimizerNode(Node):
@@ -109,7 +124,7 @@ class GlobalOptimizerNode(Node):
         self.parameters = declare_parameters(self, DEFAULT_PARAMETERS)
         log_parameters(self, self.parameters)
         p = self.parameters
-        config, stream = optimizer_config(p)
+        config, stream, skeleton = optimizer_config(p)
         if not p["calibration"]:
             raise ParameterError("parameter 'calibration' is required: the OCamCalib JSON file of the fisheye camera")
         if not Path(p["calibration"]).is_file():
@@ -125,7 +140,8 @@ class GlobalOptimizerNode(Node):
             global_prior = load_motion_prior(p["global_prior"], "global")
         except ValueError as err:
             raise ParameterError(str(err)) from None
-        self.live = LiveOptimizer(SequenceOptimizer(camera, local_prior, global_prior, config), stream)
+        self.live = LiveOptimizer(SequenceOptimizer(camera, local_prior, global_prior, config), stream,
+                                  skeleton=skeleton)
         self.live.warm_up(local_prior.mean.double().numpy().reshape(-1, 3))  # the prior's mean pose
         self.world_frame = p["world_frame"]
         self.log = ThrottledLog(self.get_logger())
@@ -133,6 +149,7 @@ class GlobalOptimizerNode(Node):
         depth = p["qos_depth"]
         self.global_pub = self.create_publisher(PoseArray, topics.GLOBAL_POSE, topics.qos(depth))
         self.local_pub = self.create_publisher(PoseArray, topics.LOCAL_POSE_OPTIMIZED, topics.qos(depth))
+        self.joints_pub = self.create_publisher(PointCloud2, topics.GLOBAL_JOINTS, topics.qos(depth))
         self.skeleton_pub = self.create_publisher(MarkerArray, topics.GLOBAL_SKELETON, topics.qos(topics.MARKER_DEPTH))
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.qos(10))
         self.create_subscription(Image, topics.HEATMAPS, self._on_heatmaps, topics.qos(depth))
@@ -217,12 +234,14 @@ class GlobalOptimizerNode(Node):
         world_header.stamp = header.stamp
         if result.pose_source == "none":
             self.global_pub.publish(PoseArray(header=world_header))
+            self.joints_pub.publish(convert.joints_to_point_cloud(result.world, result.confidence, world_header))
             self.log.warning(f"{topics.GLOBAL_POSE}: no camera pose known yet from {self.pose_topic}: "
                                         "frames published without poses")
         else:
-            self.global_pub.publish(convert.joints_to_pose_array(result.world, world_header))
-            self.skeleton_pub.publish(convert.joints_to_marker_array(result.world, world_header))
-        self.local_pub.publish(convert.joints_to_pose_array(result.local, header))
+            self.global_pub.publish(convert.joints_to_pose_array(result.world, world_header, result.world_orientations))
+            self.joints_pub.publish(convert.joints_to_point_cloud(result.world, result.confidence, world_header))
+            self.skeleton_pub.publish(convert.joints_to_marker_array(result.world, world_header, result.confidence))
+        self.local_pub.publish(convert.joints_to_pose_array(result.local, header, result.local_orientations))
 
     def _publish_diagnostics(self):
         warn, message, figures = self.live.report()

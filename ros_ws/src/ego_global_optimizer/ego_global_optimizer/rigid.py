@@ -53,6 +53,7 @@ STANDARD_HEIGHT_M = float(np.mean([STANDARD_BONE_LENGTHS[[JOINT_INDEX[side + j] 
 ARMS = ("Neck", "R_shoulder", "R_elbow", "R_wrist"), ("Neck", "L_shoulder", "L_elbow", "L_wrist")
 LEGS = ("R_hip", "R_knee", "R_ankle", "R_foot"), ("L_hip", "L_knee", "L_ankle", "L_foot")
 SWEEPS = 10
+STAMP_ROUNDING_S = 1e-6  # stamps of whole nanoseconds on an epoch: freeze_after_s apart to within this
 
 
 def _checked_lengths(lengths, name="lengths"):
@@ -164,7 +165,7 @@ class BoneLengthEstimator:
         for samples, ends, value in zip(self._samples, MEASURES, values):
             if usable[list(ends)].all():
                 samples.append(float(value))
-        if (stamp_s - self._first_stamp >= self.freeze_after_s
+        if (stamp_s - self._first_stamp >= self.freeze_after_s - STAMP_ROUNDING_S
                 and min(len(self._samples[k]) for k in self._needed) >= self.min_frames):
             self.freeze()
         return self.frozen

@@ -11,7 +11,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseArray
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import CompressedImage, Image
+from sensor_msgs.msg import CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -174,18 +174,26 @@ def image_to_heatmaps(msg, num_joints=NUM_JOINTS):
 
 # ------------------------------------------------------------------------------------- poses
 
-def joints_to_pose_array(joints, header=None):
-    """(J, 3) joint positions in metres -> PoseArray (identity orientations)."""
+def joints_to_pose_array(joints, header=None, orientations=None):
+    """(J, 3) joint positions in metres and (J, 4) orientations (x, y, z, w) -> PoseArray; the
+    identity where no orientation is given or it is not finite."""
     joints = np.asarray(joints, dtype=np.float64)
     if joints.ndim != 2 or joints.shape[1] != 3:
         raise MessageError(f"joints must have shape (J, 3), got {joints.shape}")
+    if orientations is None:
+        orientations = np.tile([0.0, 0.0, 0.0, 1.0], (len(joints), 1))
+    orientations = np.asarray(orientations, dtype=np.float64)
+    if orientations.shape != (len(joints), 4):
+        raise MessageError(f"orientations must have shape ({len(joints)}, 4), got {orientations.shape}")
+    orientations = np.where(np.isfinite(orientations).all(axis=1, keepdims=True), orientations, [0.0, 0.0, 0.0, 1.0])
     msg = PoseArray()
     if header is not None:
         msg.header = header
     poses = []
-    for x, y, z in joints.tolist():
+    for (x, y, z), (qx, qy, qz, qw) in zip(joints.tolist(), orientations.tolist()):
         pose = Pose()
         pose.position.x, pose.position.y, pose.position.z = x, y, z
+        pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = qx, qy, qz, qw
         poses.append(pose)
     msg.poses = poses
     return msg
@@ -196,6 +204,60 @@ def pose_array_to_joints(msg, num_joints=NUM_JOINTS):
     if num_joints is not None and len(msg.poses) != num_joints:
         raise MessageError(f"pose array has {len(msg.poses)} poses, expected {num_joints} joints")
     return np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses], dtype=np.float64)
+
+
+def pose_array_to_orientations(msg):
+    """PoseArray -> (J, 4) orientations (x, y, z, w)."""
+    return np.array([[p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w] for p in msg.poses],
+                    dtype=np.float64)
+
+
+# One point per joint: position (m), confidence, and the joint's index in skeleton.JOINT_NAMES.
+JOINT_CLOUD_DTYPE = np.dtype({"names": ["x", "y", "z", "confidence", "joint"],
+                              "formats": ["<f4", "<f4", "<f4", "<f4", "u1"],
+                              "offsets": [0, 4, 8, 12, 16], "itemsize": 20})
+_POINT_FIELD_TYPES = {np.dtype("<f4"): PointField.FLOAT32, np.dtype("u1"): PointField.UINT8}
+
+
+def joints_to_point_cloud(joints, confidence, header=None):
+    """(J, 3) joints and (J,) confidences -> PointCloud2 of J points (JOINT_CLOUD_DTYPE); no
+    points when a joint is not finite (a frame without a world pose)."""
+    joints = np.asarray(joints, dtype=np.float64)
+    confidence = np.asarray(confidence, dtype=np.float64)
+    if joints.ndim != 2 or joints.shape[1] != 3:
+        raise MessageError(f"joints must have shape (J, 3), got {joints.shape}")
+    if confidence.shape != (len(joints),):
+        raise MessageError(f"confidence must have shape ({len(joints)},), got {confidence.shape}")
+    points = np.zeros(len(joints) if np.isfinite(joints).all() else 0, JOINT_CLOUD_DTYPE)
+    if len(points):
+        points["x"], points["y"], points["z"] = joints.T
+        points["confidence"] = confidence
+        points["joint"] = np.arange(len(joints))
+    msg = PointCloud2(height=1, width=len(points), is_bigendian=False, point_step=JOINT_CLOUD_DTYPE.itemsize,
+                      row_step=JOINT_CLOUD_DTYPE.itemsize * len(points), is_dense=True)
+    if header is not None:
+        msg.header = header
+    msg.fields = [PointField(name=name, offset=JOINT_CLOUD_DTYPE.fields[name][1],
+                             datatype=_POINT_FIELD_TYPES[JOINT_CLOUD_DTYPE.fields[name][0]], count=1)
+                  for name in JOINT_CLOUD_DTYPE.names]
+    msg.data = points.tobytes()
+    return msg
+
+
+def point_cloud_to_joints(msg):
+    """PointCloud2 of :func:`joints_to_point_cloud` -> (joints (N, 3), confidence (N,), joint index (N,))."""
+    fields = [(f.name, f.offset, f.datatype) for f in msg.fields]
+    expected = [(name, JOINT_CLOUD_DTYPE.fields[name][1], _POINT_FIELD_TYPES[JOINT_CLOUD_DTYPE.fields[name][0]])
+                for name in JOINT_CLOUD_DTYPE.names]
+    if fields != expected or msg.point_step != JOINT_CLOUD_DTYPE.itemsize or msg.is_bigendian:
+        raise MessageError(f"point cloud fields {fields} (point_step {msg.point_step}) are not the joint cloud's "
+                           f"{expected} (point_step {JOINT_CLOUD_DTYPE.itemsize}, little endian)")
+    count = msg.width * msg.height
+    if len(msg.data) != count * msg.point_step:
+        raise MessageError(f"point cloud data has {len(msg.data)} bytes, expected {count} x {msg.point_step}")
+    points = np.frombuffer(bytes(msg.data), JOINT_CLOUD_DTYPE, count)
+    return (np.stack([points["x"], points["y"], points["z"]], axis=-1).astype(np.float64),
+            points["confidence"].astype(np.float64), points["joint"].astype(np.int64))
 
 
 def pose_to_matrix(pose):

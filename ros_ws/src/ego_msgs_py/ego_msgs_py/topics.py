@@ -9,6 +9,7 @@ LOCAL_POSE = "/ego/local_pose"
 LOCAL_POSE_OPTIMIZED = "/ego/local_pose/optimized"
 GLOBAL_POSE = "/ego/global_pose"
 GLOBAL_SKELETON = "/ego/global_skeleton"
+GLOBAL_JOINTS = "/ego/global_joints"
 GT_GLOBAL_POSE = "/ego/gt/global_pose"
 DIAGNOSTICS = "/diagnostics"
 
