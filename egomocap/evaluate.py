@@ -381,9 +381,8 @@ def rigid_poses(world, heatmaps, fps=FPS):
     from ego_global_optimizer.live import heatmap_confidence
     from ego_global_optimizer.rigid import AvatarStream
 
-    stream = AvatarStream()
-    return np.stack([stream.pose(t / fps, pose, pose, heatmap_confidence(maps)).world
-                     for t, (pose, maps) in enumerate(zip(world, heatmaps))])
+    poses = AvatarStream().poses(np.arange(len(world)) / fps, world, world, [heatmap_confidence(m) for m in heatmaps])
+    return np.stack([pose.world for pose in poses])
 
 
 def run_method(method, inputs, camera, settings, priors, done=None):

@@ -10,63 +10,12 @@ from egomocap.export import write_bvh, write_csv
 from ego_msgs_py.skeleton import JOINT_NAMES
 from ego_msgs_py.transforms import axis_rotation
 
+from bvh_reader import bvh_to_ros, read_bvh
+
 
 def _walk():
     clip, _, _ = egocentric_clip(WALK)
     return clip.joints
-
-
-def read_bvh(path):
-    """A minimal BVH reader: {joint: world positions (T, 3)} by forward kinematics, and the frame time."""
-    tokens = open(path).read().split()
-    joints, stack, k = [], [], 1  # joints: (name, parent index, offset, channels)
-    while tokens[k] != "MOTION":
-        word = tokens[k]
-        if word in ("ROOT", "JOINT"):
-            joints.append([tokens[k + 1], stack[-1] if stack else None, None, []])
-            stack.append(len(joints) - 1)
-            k += 2
-        elif word == "End":
-            stack.append(None)
-            k += 2
-        elif word == "OFFSET":
-            if stack[-1] is not None:
-                joints[stack[-1]][2] = np.array([float(v) for v in tokens[k + 1:k + 4]])
-            k += 4
-        elif word == "CHANNELS":
-            count = int(tokens[k + 1])
-            joints[stack[-1]][3] = tokens[k + 2:k + 2 + count]
-            k += 2 + count
-        elif word == "}":
-            stack.pop()
-            k += 1
-        else:
-            k += 1
-    frames, frame_time = int(tokens[k + 2]), float(tokens[k + 5])
-    motion = np.array(tokens[k + 6:], dtype=float).reshape(frames, -1)
-    positions, rotations, column = {}, {}, 0
-    for name, parent, offset, channels in joints:
-        values = motion[:, column:column + len(channels)]
-        column += len(channels)
-        translation = np.broadcast_to(offset, (frames, 3)).copy()
-        local = np.broadcast_to(np.eye(3), (frames, 3, 3))
-        for channel, value in zip(channels, values.T):
-            if channel.endswith("position"):
-                translation[:, "XYZ".index(channel[0])] += value
-            else:
-                local = local @ axis_rotation(channel[0], np.radians(value))
-        if parent is None:
-            positions[name], rotations[name] = translation, local
-        else:
-            parent_name = joints[parent][0]
-            positions[name] = positions[parent_name] + np.einsum("tab,tb->ta", rotations[parent_name], translation)
-            rotations[name] = rotations[parent_name] @ local
-    return positions, frame_time
-
-
-def _bvh_to_ros(points_cm):
-    x, y, z = np.moveaxis(points_cm / 100.0, -1, 0)
-    return np.stack([x, -z, y], axis=-1)
 
 
 def test_bvh_forward_kinematics_gives_back_the_rigid_fit_within_a_millimetre(tmp_path):
@@ -77,7 +26,7 @@ def test_bvh_forward_kinematics_gives_back_the_rigid_fit_within_a_millimetre(tmp
     positions, frame_time = read_bvh(tmp_path / "walk.bvh")
     assert frame_time == pytest.approx(1.0 / FPS)
     assert set(JOINT_NAMES) <= set(positions)
-    back = np.stack([_bvh_to_ros(positions[name]) for name in JOINT_NAMES], axis=1)
+    back = np.stack([bvh_to_ros(positions[name]) for name in JOINT_NAMES], axis=1)
     assert np.abs(back - fitted).max() < 1e-5  # metres: within 1e-3 cm
     np.testing.assert_array_equal(fitted[10], fitted[9])
     assert 1000.0 * np.linalg.norm(fitted - joints, axis=-1)[np.arange(72) != 10].mean() < 10.0
@@ -91,7 +40,7 @@ def test_bvh_of_a_body_turning_on_the_spot_round_trips(tmp_path):
                         for angle in np.linspace(0.0, 2 * np.pi, 50)])
     fitted = write_bvh(tmp_path / "turn.bvh", np.arange(50) / 30.0, turning)
     positions, frame_time = read_bvh(tmp_path / "turn.bvh")
-    back = np.stack([_bvh_to_ros(positions[name]) for name in JOINT_NAMES], axis=1)
+    back = np.stack([bvh_to_ros(positions[name]) for name in JOINT_NAMES], axis=1)
     assert np.abs(back - fitted).max() < 1e-5
     assert frame_time == pytest.approx(1.0 / 30.0)
 
@@ -108,7 +57,7 @@ def test_bvh_of_the_optimisers_rigid_output_gives_it_back_as_recorded_after_the_
     assert 0 < rigid.argmax() < len(rigid) - 25
     fitted = write_bvh(tmp_path / "rigid.bvh", np.arange(len(published)) / FPS, published)
     positions, _ = read_bvh(tmp_path / "rigid.bvh")
-    back = np.stack([_bvh_to_ros(positions[name]) for name in JOINT_NAMES], axis=1)
+    back = np.stack([bvh_to_ros(positions[name]) for name in JOINT_NAMES], axis=1)
     assert np.abs(back - fitted).max() < 1e-5
     assert np.abs(back[rigid] - published[rigid]).max() < 1e-5  # the recorded skeleton, not a new estimate
     assert np.abs(back[~rigid] - published[~rigid]).max() > 1e-3  # before the freeze: fitted to it

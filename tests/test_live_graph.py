@@ -1,8 +1,8 @@
 """The whole graph live: a 20 s bag of a held-out clip played at its recorded timing into both
 nodes (separate processes, real DDS on loopback), the outputs recorded by `egomocap bag record`;
-one /ego/global_pose per frame with the frame's stamp, and the live output equal to the offline
-`egomocap eval` of the same clip. Then the estimator node is restarted mid-stream, and the
-graph survives a truncated bag."""
+one /ego/global_pose per frame with the frame's stamp, the live output equal to the offline
+`egomocap eval` of the same clip, rigid after its first 5 s and exported to a BVH that gives it
+back. Then the estimator node is restarted mid-stream, and the graph survives a truncated bag."""
 
 import json
 import os
@@ -15,8 +15,11 @@ import pytest
 
 from ego_msgs_py import topics
 from egomocap.bags import make_bag
+from ego_msgs_py.skeleton import JOINT_NAMES
 from egomocap.demo import METRIC_KEYS, latency_figures, live_results, live_run
+from egomocap.export import recording_poses, rigidity_figures, write_bvh
 
+from bvh_reader import bvh_to_ros, read_bvh
 from data_files import CALIBRATIONS, DEMO_CLIP, LOSSLESS_ESTIMATOR
 
 CLIP = DEMO_CLIP  # test split: held out from training
@@ -61,6 +64,20 @@ def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
     figures = latency_figures(live.latency_ms)
     print(f"live graph latency: {figures}; max live - offline {difference_mm.max():.4f} mm")
     assert len(live.latency_ms) == FRAMES
+
+    # Avatar output (#16): after the first 5 s a rigid skeleton, orientations along the bones,
+    # and a BVH whose forward kinematics give back the published poses.
+    stamps, joints, orientations = recording_poses(run.recording)
+    rigidity = rigidity_figures(stamps, joints, orientations)
+    print(f"live skeleton after 5 s: {rigidity}")
+    assert rigidity["bone_length_std_mm_max"] <= 1.0 and rigidity["orientation_error_deg_p99"] <= 2.0
+    write_bvh(tmp_path / "capture.bvh", stamps, joints)
+    positions, frame_time = read_bvh(tmp_path / "capture.bvh")
+    back = np.stack([bvh_to_ros(positions[name]) for name in JOINT_NAMES], axis=1)
+    later = stamps - stamps[0] >= 5.0 - 1e-6
+    round_trip_mm = 1000.0 * np.linalg.norm(back[later] - joints[later], axis=-1).max()
+    print(f"BVH round trip after 5 s: {round_trip_mm:.4f} mm at most; frame time {frame_time} s")
+    assert round_trip_mm <= 1.0 and frame_time == pytest.approx(0.04)
 
 
 def truncated_copy(bag, folder, fraction=0.6):

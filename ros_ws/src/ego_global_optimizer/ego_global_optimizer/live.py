@@ -257,10 +257,11 @@ class LiveOptimizer:
     def _given(self, frames):
         now = self.clock()
         out = []
-        for frame in frames:
-            waiting = self._sources.pop(frame.index)
-            confidence = heatmap_confidence(waiting.heatmaps)
-            avatar = self._avatar.pose(frame.stamp, frame.world, frame.local, confidence)
+        sources = [self._sources.pop(frame.index) for frame in frames]
+        confidences = [heatmap_confidence(w.heatmaps) for w in sources]
+        avatars = self._avatar.poses([f.stamp for f in frames], [f.world for f in frames],
+                                     [f.local for f in frames], confidences) if frames else []
+        for frame, waiting, confidence, avatar in zip(frames, sources, confidences, avatars):
             out.append(LiveResult(frame.stamp, waiting.source, avatar.local, avatar.world, frame.pose_source,
                                   frame.scale, waiting.paired_at, confidence, avatar.local_orientations,
                                   avatar.world_orientations, avatar.rigid))

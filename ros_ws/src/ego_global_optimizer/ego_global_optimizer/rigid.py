@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ego_msgs_py.bone_frames import body_frames, bone_frames, quaternions_after
+from ego_msgs_py.bone_frames import body_frames, bone_frames, continuous_quaternions
 from ego_msgs_py.skeleton import BONES, JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, STANDARD_BONE_LENGTHS
 
 # Standing height = shoulder -> hip + hip -> knee + knee -> ankle (taken as vertical) over the
@@ -50,8 +50,8 @@ STANDARD_HEIGHT_M = float(np.mean([STANDARD_BONE_LENGTHS[[JOINT_INDEX[side + j] 
                                    for side in ("R_", "L_")]) / SHOULDER_TO_ANKLE_SHARE)
 
 # Chains fitted from a fixed first joint: the arms hang from the Neck, the legs from the hips.
-ARMS = ("Neck", "R_shoulder", "R_elbow", "R_wrist"), ("Neck", "L_shoulder", "L_elbow", "L_wrist")
-LEGS = ("R_hip", "R_knee", "R_ankle", "R_foot"), ("L_hip", "L_knee", "L_ankle", "L_foot")
+CHAINS = (("Neck", "R_shoulder", "R_elbow", "R_wrist"), ("Neck", "L_shoulder", "L_elbow", "L_wrist"),
+          ("R_hip", "R_knee", "R_ankle", "R_foot"), ("L_hip", "L_knee", "L_ankle", "L_foot"))
 SWEEPS = 10
 STAMP_ROUNDING_S = 1e-6  # stamps of whole nanoseconds on an epoch: freeze_after_s apart to within this
 
@@ -195,28 +195,28 @@ def _on_sphere(centre, observed, radius, fallback):
 
 
 def _fit_chain(root, observed, lengths, fallback, sweeps):
-    """Least-squares fit of a chain hanging from the fixed ``root`` (T, 3): joints k = 1..n at
-    p_k = p_{k-1} + lengths[k] u_k nearest ``observed`` (T, n, 3). Block coordinate descent over
-    the unit directions u_k, each set to its exact minimiser given the others:
+    """Least-squares fit of chains hanging from the fixed ``root`` (B, 3): joints k = 1..n at
+    p_k = p_{k-1} + lengths[:, k] u_k nearest ``observed`` (B, n, 3), ``lengths`` (B, n). Block
+    coordinate descent over the unit directions u_k, each set to its exact minimiser given the others:
     u_k = unit(sum_{j >= k} (q_j - p_{k-1} - sum_{k < i <= j} lengths[i] u_i))."""
     n = observed.shape[1]
     directions = np.empty_like(observed)
     start = root
     for k in range(n):  # first guess: each bone along its observed direction, rebuilt down the chain
         directions[:, k] = _unit(_on_sphere(start, observed[:, k], 1.0, fallback) - start)
-        start = start + lengths[k] * directions[:, k]
+        start = start + lengths[:, k, None] * directions[:, k]
     for _ in range(sweeps):
         start = root
         for k in range(n):
-            bones = lengths[:, None] * directions
+            bones = lengths[..., None] * directions
             below = np.cumsum(bones[:, k + 1:], axis=1) if k + 1 < n else np.zeros_like(bones[:, :0])
             targets = observed[:, k:] - start[:, None]
             targets[:, 1:] -= below
             pull = targets.sum(axis=1)
             directions[:, k] = _unit(np.where(np.linalg.norm(pull, axis=-1, keepdims=True) > 1e-12,
                                               pull, directions[:, k]))
-            start = start + lengths[k] * directions[:, k]
-    return root[:, None] + np.cumsum(lengths[:, None] * directions, axis=1)
+            start = start + lengths[:, k, None] * directions[:, k]
+    return root[:, None] + np.cumsum(lengths[..., None] * directions, axis=1)
 
 
 def fit_rigid(joints, lengths, spine_m=None, pelvis_m=None, sweeps=SWEEPS):
@@ -245,10 +245,15 @@ def fit_rigid(joints, lengths, spine_m=None, pelvis_m=None, sweeps=SWEEPS):
         fitted[:, i["L_hip"]] = hip_centre + pelvis_m / 2.0 * hip_line
     if spine_m is not None:
         fitted[:, i["Neck"]] = _on_sphere(hip_centre, o[:, i["Neck"]], spine_m, up)
-    for chain in ARMS + LEGS:
-        root, links = chain[0], [i[name] for name in chain[1:]]
-        fallback = -up if root.endswith("hip") else (-left if root.startswith("R_") else left)
-        fitted[:, links] = _fit_chain(fitted[:, i[root]], o[:, links], lengths[links], fallback, sweeps)
+    # The four chains (three links each) at once, as one batch of T x 4.
+    roots = np.stack([fitted[:, i[chain[0]]] for chain in CHAINS], axis=1)
+    links = [[i[name] for name in chain[1:]] for chain in CHAINS]
+    fallbacks = np.stack([-up if chain[0].endswith("hip") else (-left if chain[0].startswith("R_") else left)
+                          for chain in CHAINS], axis=1)
+    chains = _fit_chain(roots.reshape(-1, 3), o[:, links].reshape(-1, 3, 3),
+                        np.broadcast_to(lengths[links], (len(o), len(CHAINS), 3)).reshape(-1, 3),
+                        fallbacks.reshape(-1, 3), sweeps)
+    fitted[:, np.ravel(links)] = chains.reshape(len(o), -1, 3)
     fitted[~valid] = np.nan
     return fitted[0] if single else fitted
 
@@ -279,29 +284,40 @@ class AvatarPose:
 
 
 class AvatarStream:
-    """One stream's avatar poses (module docstring): ``pose()`` once per optimised frame, in order."""
+    """One stream's avatar poses (module docstring): ``poses()`` for the optimised frames, in order
+    and in batches as they come (a batch costs about what one frame does)."""
 
     def __init__(self, settings=SkeletonSettings()):
         self.settings = settings
         self.skeleton = BoneLengthEstimator(settings.freeze_after_s, min_confidence=settings.min_confidence,
                                             height_m=settings.height_m or None)
-        self._last = {"world": None, "local": None}
+        self._last = {"world": None, "local": None}  # the latest finite orientation of each joint
+
+    def poses(self, stamps_s, world, local, confidence=None):
+        """AvatarPoses of frames in stream order: stamps (T,) in s, optimised world and local joints
+        (T, 15, 3) and their confidences (T, 15) or None."""
+        world, local = np.asarray(world, dtype=np.float64), np.asarray(local, dtype=np.float64)
+        rigid = np.zeros(len(world), dtype=bool)
+        for t, pose in enumerate(world):
+            if np.isfinite(pose).all():
+                self.skeleton.update(pose, stamps_s[t], None if confidence is None else confidence[t])
+            rigid[t] = self.settings.rigid and self.skeleton.frozen
+        joints = np.concatenate([world, local])  # both in one fit: its cost is per call more than per pose
+        both = np.concatenate([rigid, rigid])
+        if both.any():
+            (spine_m, pelvis_m) = self.skeleton.torso
+            joints[both] = fit_rigid(joints[both], self.skeleton.lengths, spine_m, pelvis_m)
+        if self.settings.rigid and self.skeleton.given and not both.all():
+            joints[~both] = fit_rigid(joints[~both], self.skeleton.lengths)
+        frames = bone_frames(joints)
+        orientations = {}
+        for name, block in (("world", frames[:len(world)]), ("local", frames[len(world):])):
+            orientations[name] = continuous_quaternions(block, self._last[name])
+            for q in orientations[name]:
+                self._last[name] = q if self._last[name] is None else np.where(np.isfinite(q), q, self._last[name])
+        return [AvatarPose(joints[t], joints[len(world) + t], orientations["world"][t], orientations["local"][t],
+                           bool(rigid[t])) for t in range(len(world))]
 
     def pose(self, stamp_s, world, local, confidence=None):
-        """AvatarPose of one frame: its stamp (s), optimised world and local joints (15, 3) and
-        their confidences (15,) or None."""
-        frozen = self.skeleton.update(world, stamp_s, confidence) if np.isfinite(world).all() else self.skeleton.frozen
-        rigid = self.settings.rigid and frozen
-        posed = {}
-        for name, joints in (("world", world), ("local", local)):
-            joints = np.asarray(joints, dtype=np.float64)
-            if rigid:
-                lengths, (spine_m, pelvis_m) = self.skeleton.lengths, self.skeleton.torso
-                joints = fit_rigid(joints, lengths, spine_m, pelvis_m)
-            elif self.settings.rigid and self.skeleton.given:
-                joints = fit_rigid(joints, self.skeleton.lengths)
-            orientations = quaternions_after(bone_frames(joints), self._last[name])
-            if np.isfinite(orientations).all():
-                self._last[name] = orientations
-            posed[name] = (joints, orientations)
-        return AvatarPose(posed["world"][0], posed["local"][0], posed["world"][1], posed["local"][1], rigid)
+        """The AvatarPose of one frame (``poses`` of a batch of one)."""
+        return self.poses([stamp_s], [world], [local], None if confidence is None else [confidence])[0]

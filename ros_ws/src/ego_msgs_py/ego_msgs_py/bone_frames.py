@@ -25,7 +25,7 @@ metres); quaternions are (x, y, z, w) as geometry_msgs uses. Conventions:
 
 Every rule is a continuous function of the positions away from those configurations, so no sign
 flips between frames; quaternions are made continuous in time (q and -q are the same rotation) by
-:func:`continuous_quaternions`, or frame by frame in a stream by :func:`quaternions_after`.
+:func:`continuous_quaternions`, also across the batches of a stream.
 Frames of non-finite poses are NaN.
 """
 
@@ -48,11 +48,21 @@ LIMBS = (
 
 def _unit(v):
     with np.errstate(invalid="ignore", divide="ignore"):
-        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+        return v / np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
 
 
 def _dot(a, b):
     return np.sum(a * b, axis=-1, keepdims=True)
+
+
+def _cross(a, b):
+    """np.cross over the last axis, without its axis bookkeeping (which dominates on a few poses)."""
+    a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def aligned_frames(x, z_hint):
@@ -61,7 +71,7 @@ def aligned_frames(x, z_hint):
     x = _unit(np.asarray(x, dtype=np.float64))
     z_hint = np.asarray(z_hint, dtype=np.float64)
     z = _unit(z_hint - _dot(z_hint, x) * x)
-    return np.stack([x, np.cross(z, x), z], axis=-1)
+    return np.stack([x, _cross(z, x), z], axis=-1)
 
 
 def body_frames(joints):
@@ -76,10 +86,10 @@ def body_frames(joints):
 
 def _carried(rest, current, vector):
     """``vector`` turned by the shortest rotation taking unit ``rest`` to unit ``current``."""
-    axis = np.cross(rest, current)
+    axis = _cross(rest, current)
     cosine = _dot(rest, current)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return cosine * vector + np.cross(axis, vector) + axis * _dot(axis, vector) / (1.0 + cosine)
+        return cosine * vector + _cross(axis, vector) + axis * _dot(axis, vector) / (1.0 + cosine)
 
 
 def bone_frames(joints):
@@ -95,7 +105,7 @@ def bone_frames(joints):
         a = _unit(j[..., i[middle], :] - j[..., i[upper], :])
         b = _unit(j[..., i[end], :] - j[..., i[middle], :])
         fallback = _carried(body @ np.array(rest_direction), a, body @ np.array(rest_hinge))
-        hinge = np.cross(a, b) + FALLBACK_WEIGHT * fallback
+        hinge = _cross(a, b) + FALLBACK_WEIGHT * fallback
         frames[..., i[upper], :, :] = aligned_frames(a, hinge)
         frames[..., i[middle], :, :] = aligned_frames(b, hinge)
         frames[..., i[end], :, :] = frames[..., i[middle], :, :]
@@ -107,28 +117,18 @@ def bone_frames(joints):
     return frames
 
 
-def quaternions_after(rotations, previous=None):
-    """Rotation matrices (..., 3, 3) -> quaternions (..., 4) (x, y, z, w), each one's sign chosen
-    so that it is within 90 degrees (4D) of ``previous`` (..., 4) where that is finite: one step
-    of :func:`continuous_quaternions`, for a stream. NaN where a rotation is not finite."""
+def continuous_quaternions(rotations, previous=None):
+    """Rotation matrices (T, ..., 3, 3) -> quaternions (T, ..., 4) (x, y, z, w), each one's sign
+    chosen so that it is within 90 degrees (4D) of the last finite one before it in time: for a
+    stream, ``previous`` (..., 4) holds the last ones before the first (NaN where none)."""
     rotations = np.asarray(rotations, dtype=np.float64)
     finite = np.isfinite(rotations).all(axis=(-2, -1))
     q = np.full(rotations.shape[:-2] + (4,), np.nan)
     q[finite] = matrix_to_quaternion(rotations[finite])
-    if previous is not None:
-        q[np.sum(q * previous, axis=-1) < 0] *= -1.0  # NaN compares False: no flip
-    return q
-
-
-def continuous_quaternions(rotations):
-    """Rotation matrices (T, ..., 3, 3) -> quaternions (T, ..., 4) (x, y, z, w), each one's sign
-    chosen so that it is within 90 degrees (4D) of the last finite one before it in time."""
-    rotations = np.asarray(rotations, dtype=np.float64)
-    q = np.empty(rotations.shape[:-2] + (4,))
-    last = None
+    last = np.full(q.shape[1:], np.nan) if previous is None else np.asarray(previous, dtype=np.float64)
     for t in range(len(q)):
-        q[t] = quaternions_after(rotations[t], last)
-        last = q[t] if last is None else np.where(np.isfinite(q[t]), q[t], last)
+        q[t][np.sum(q[t] * last, axis=-1) < 0] *= -1.0  # NaN compares False: no flip
+        last = np.where(np.isfinite(q[t]), q[t], last)
     return q
 
 
