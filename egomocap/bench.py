@@ -7,7 +7,9 @@ capsule renderer the shipped estimator was trained on), ``prior_window_ms`` (enc
 stage, default configuration, shipped priors) and ``paper_config_ms_per_segment`` (the paper's
 configuration in the same process: conv priors of the paper's size, latent 2048, LBFGS with 25
 iterations; its weights are seeded random ones, as the 130 MB trained ones are not shipped, which
-changes nothing of the arithmetic), both on the oracle estimates of a real walk, the live
+changes nothing of the arithmetic), both on the oracle estimates of a real walk,
+``rigid_output_ms_per_frame`` (the node's rigid skeleton and orientations per frame, on the same
+walk's optimised poses, :func:`rigid_output_ms_per_frame`), the live
 latency ``latency_ms_p50`` / ``latency_ms_p95`` (:func:`live_latency`: image -> its
 /ego/global_pose through the node graph over real DDS, at 25 fps) and ``machine``.
 """
@@ -85,17 +87,39 @@ def optimizer_segment_ms(calibration, mocap=None, passes=3, threads=2):
     runs = {"optimizer_ms_per_segment": (OptimizerConfig(), priors.get("local_prior"), priors.get("global_prior")),
             "paper_config_ms_per_segment": (replace(OptimizerConfig(), iterations=25), paper["local"],
                                             paper["global_gravity"])}
-    figures = {}
+    figures, results = {}, {}
     for name, (config, local_prior, global_prior) in runs.items():
         segment_ms = []
         for _ in range(passes if name == "optimizer_ms_per_segment" else 1):
-            result = optimize_sequence(camera, local_prior, global_prior, inputs.heatmaps,
-                                       inputs.local_init, inputs.slam, config)
-            segment_ms += result.timing.total_ms
+            results[name] = optimize_sequence(camera, local_prior, global_prior, inputs.heatmaps,
+                                              inputs.local_init, inputs.slam, config)
+            segment_ms += results[name].timing.total_ms
         figures[name] = round(float(np.median(segment_ms)), 2)
     figures["paper_to_default_ratio"] = round(figures["paper_config_ms_per_segment"]
                                               / figures["optimizer_ms_per_segment"], 1)
+    default = results["optimizer_ms_per_segment"]
+    figures["rigid_output_ms_per_frame"] = rigid_output_ms_per_frame(default.world, default.local,
+                                                                     OptimizerConfig().stride)
     return figures
+
+
+def rigid_output_ms_per_frame(world, local, batch, fps=25.0):
+    """Median ms per frame of the optimiser node's avatar output (AvatarStream: the rigid fit and
+    the orientations of world and local pose), fed as the node feeds it, a segment's new frames at
+    a time, over the batches after the skeleton froze (here after 25 frames, every joint taken as
+    confident, rather than 5 s: the bench walk is 2.9 s long; the cost does not depend on when)."""
+    from ego_global_optimizer.rigid import AvatarStream, SkeletonSettings
+
+    stream, times = AvatarStream(SkeletonSettings(freeze_after_s=0.0)), []
+    for start in range(0, len(world) - batch + 1, batch):
+        frames = slice(start, start + batch)
+        began = time.perf_counter()
+        poses = stream.poses(np.arange(start, start + batch) / fps, world[frames], local[frames])
+        if poses[0].rigid:
+            times.append(1000.0 * (time.perf_counter() - began) / batch)
+    if not times:
+        raise ValueError(f"the bench clip ({len(world)} frames) is too short for the skeleton to freeze")
+    return round(float(np.median(times)), 3)
 
 
 def estimator_figures(calibration, repeats=9, frames=40, threads=2):

@@ -52,6 +52,7 @@ def test_bench_writes_its_figures(tmp_path):
     # The paper's configuration (latent 2048, 25 LBFGS iterations) does far more arithmetic.
     assert 0 < figures["optimizer_ms_per_segment"] < figures["paper_config_ms_per_segment"]
     assert figures["paper_to_default_ratio"] > 1
+    assert figures["rigid_output_ms_per_frame"] > 0
     assert figures["machine"]["cores"] >= 1 and figures["machine"]["cpu"]
     # Live through the node graph at 25 fps: a frame waits for the rest of its 10-frame segment.
     assert 0 < figures["latency_ms_p50"] <= figures["latency_ms_p95"]
