@@ -37,7 +37,7 @@ from egomocap.metrics import GLOBAL_WINDOW, globally_aligned, pose_metrics
 from egomocap.slam_sim import SlamNoise, simulate_slam
 
 MODELS = Path(ego_global_optimizer.__file__).parent / "models"
-METHODS = ("slam", "slam_smooth", "ours", "ours_rigid", "no_local_opt", "no_global_opt", "no_prior", "gmm_prior",
+METHODS = ("slam", "slam_smooth", "slam_one_euro", "ours", "ours_sliding", "ours_rigid", "no_local_opt", "no_global_opt", "no_prior", "gmm_prior",
            "single_frame_vae", "gru_vae", "mlp_vae", "conventional_reproj")
 ABLATION_PRIORS = {"gmm_prior": "gmm", "single_frame_vae": "single_frame", "gru_vae": "gru", "mlp_vae": "mlp"}
 METRIC_KEYS = ("global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm")
@@ -49,7 +49,8 @@ PAPER_ROWS = {  # METHOD_FACTS.md: Global / PA / BA on the paper's dataset, for 
     "conventional_reproj": (128.2, 89.97, 67.99),
 }
 LABELS = {
-    "slam": "+SLAM", "slam_smooth": "+SLAM+Smooth", "ours": "Ours", "ours_rigid": "Ours, rigid skeleton (published)",
+    "slam": "+SLAM", "slam_smooth": "+SLAM+Smooth", "slam_one_euro": "+SLAM+one-euro filter (causal)",
+    "ours": "Ours", "ours_sliding": "Ours, sliding window (causal)", "ours_rigid": "Ours, rigid skeleton (published)",
     "no_local_opt": "w/o local optim.",
     "no_global_opt": "w/o global optim.", "no_prior": "w/o motion prior", "gmm_prior": "GMM prior",
     "single_frame_vae": "single-frame VAE", "gru_vae": "GRU (VIBE/MEVA-style) VAE", "mlp_vae": "MLP VAE",
@@ -63,9 +64,11 @@ class Settings:
     the single weights of two ablations whose terms have other units."""
 
     optimizer: object = None                 # OptimizerConfig
-    smooth_sigma_frames: float = 1.5         # these three: `egomocap tune` on the val split, as the weights
+    smooth_sigma_frames: float = 1.5         # these: `egomocap tune` on the val split, as the weights
     conventional_reprojection_weight: float = 0.01
     gmm_prior_weight: float = 0.3
+    one_euro_min_cutoff_hz: float = 1.0      # the one-euro filter of "+SLAM+one-euro" (Casiez et al. 2012)
+    one_euro_beta: float = 0.5               # cutoff Hz per m/s of joint speed
 
 
 def default_settings():
@@ -319,6 +322,37 @@ def gaussian_smooth(sequence, sigma):
     return out
 
 
+def one_euro_filter(sequence, fps, min_cutoff_hz, beta, derivative_cutoff_hz=1.0):
+    """The one-euro filter (Casiez, Roussel, Vogel, CHI 2012) over time (axis 0) of joints
+    (T, J, 3), causal: each joint's position is low-passed with a cutoff that rises with its
+    speed, ``min_cutoff_hz + beta * |filtered velocity|`` (m/s; the velocity itself low-passed at
+    ``derivative_cutoff_hz``), so slow motion is smoothed hard and fast motion lags little. The
+    speed is the joint's 3D speed (one cutoff per joint rather than per axis, so the filter does
+    not depend on the world's axes). A NaN frame stays NaN and leaves the state as it was."""
+    sequence = np.asarray(sequence, dtype=np.float64)
+    if not (min_cutoff_hz > 0 and beta >= 0 and derivative_cutoff_hz > 0):
+        raise ValueError(f"one-euro filter: min_cutoff_hz ({min_cutoff_hz}) and derivative_cutoff_hz "
+                         f"({derivative_cutoff_hz}) must be positive, beta ({beta}) not negative")
+    period = 1.0 / fps
+
+    def alpha(cutoff_hz):
+        return 1.0 / (1.0 + 1.0 / (2.0 * np.pi * cutoff_hz * period))
+
+    out = np.full_like(sequence, np.nan)
+    position = velocity = None
+    for t, frame in enumerate(sequence):
+        if not np.isfinite(frame).all():
+            continue
+        if position is None:
+            position, velocity = frame.copy(), np.zeros_like(frame)
+        else:
+            velocity = velocity + alpha(derivative_cutoff_hz) * ((frame - position) / period - velocity)
+            cutoff = min_cutoff_hz + beta * np.linalg.norm(velocity, axis=-1, keepdims=True)
+            position = position + alpha(cutoff) * (frame - position)
+        out[t] = position
+    return out
+
+
 def slam_baseline(inputs, scale_mode="metric", scale_noise_m=0.08):
     """Per-frame estimates moved to the world by the SLAM pose (filled where not tracked, as the
     optimiser fills them). With ``scale_mode="body"`` the odometry is scaled by the body's
@@ -395,6 +429,15 @@ def run_method(method, inputs, camera, settings, priors, done=None):
         world, timing, scale = (done or {}).get("ours") or run_method("ours", inputs, camera, settings, priors)
         return rigid_poses(world, inputs.heatmaps), timing, scale
     scale_mode = settings.optimizer.scale_mode
+    if method == "slam_one_euro":
+        return (one_euro_filter(slam_baseline(inputs, scale_mode, settings.optimizer.scale_noise_m), FPS,
+                                settings.one_euro_min_cutoff_hz, settings.one_euro_beta), [], None)
+    if method == "ours_sliding":
+        from ego_global_optimizer.sliding import optimize_sliding
+
+        result = optimize_sliding(camera, priors.get("local_prior"), priors.get("global_prior"), inputs.heatmaps,
+                                  inputs.local_init, inputs.slam, settings.optimizer)
+        return result.world, result.timing.total_ms, result.scale
     if method == "slam":
         return slam_baseline(inputs, scale_mode, settings.optimizer.scale_noise_m), [], None
     if method == "slam_smooth":
@@ -632,6 +675,8 @@ TUNED_WEIGHTS = {"local_weights": ("reprojection", "smooth", "bone", "continuity
 WEIGHT_FACTORS = (0.25, 0.5, 2.0, 4.0)
 ITERATIONS = (3, 4, 6)
 SMOOTH_SIGMAS = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
+ONE_EURO_MIN_CUTOFFS_HZ = (0.3, 0.5, 1.0, 1.5, 2.0, 3.0, 5.0)
+ONE_EURO_BETAS = (0.0, 0.1, 0.3, 0.5, 1.0, 2.0, 5.0)
 SINGLE_WEIGHT_FACTORS = (0.01, 0.1, 0.3, 3.0, 10.0, 100.0)
 
 
@@ -643,8 +688,8 @@ def _with_weight(settings, stage, name, value):
 def tune(evaluator, start=None, sweeps=2, progress=print):
     """Coordinate search of the settings on the evaluator's clips (the val split): the weights of
     "ours" and its LBFGS iterations by the mean of the three MPJPEs, then the smoothing sigma of
-    "+SLAM+Smooth", the conventional reprojection weight and the GMM weight, each for its own
-    method. Returns (settings, record of every candidate tried)."""
+    "+SLAM+Smooth", the one-euro filter's two parameters, the conventional reprojection weight and
+    the GMM weight, each for its own method ("ours_sliding" shares the weights of "ours"). Returns (settings, record of every candidate tried)."""
     settings = start or default_settings()
     record = []
 
@@ -673,6 +718,8 @@ def tune(evaluator, start=None, sweeps=2, progress=print):
         settings, score = best_of("ours", [replace(settings, optimizer=replace(settings.optimizer, iterations=i))
                                            for i in values], [f"iterations={i}" for i in values], settings, score)
     single = (("slam_smooth", "smooth_sigma_frames", lambda v: SMOOTH_SIGMAS),
+              ("slam_one_euro", "one_euro_min_cutoff_hz", lambda v: ONE_EURO_MIN_CUTOFFS_HZ),
+              ("slam_one_euro", "one_euro_beta", lambda v: ONE_EURO_BETAS),
               ("conventional_reproj", "conventional_reprojection_weight",
                lambda v: [v * f for f in SINGLE_WEIGHT_FACTORS]),
               ("gmm_prior", "gmm_prior_weight", lambda v: [v * f for f in SINGLE_WEIGHT_FACTORS]))

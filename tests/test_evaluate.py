@@ -9,12 +9,32 @@ import pytest
 
 from egomocap.cli import main
 from egomocap.evaluate import (METHODS, ClipEvaluator, Settings, default_settings, gaussian_smooth,
-                               settings_from_dict, tune)
+                               one_euro_filter, settings_from_dict, tune)
 from egomocap.metrics import pose_metrics
 
 from data_files import CALIBRATIONS, WALK
 
 REPORT_METRICS = {"global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm"}
+
+
+def test_one_euro_filter_is_causal_smooths_jitter_and_follows_fast_motion_closer_with_beta():
+    rng = np.random.default_rng(0)
+    t = np.arange(200) / 25.0
+    still = np.zeros((200, 1, 3)) + rng.normal(0.0, 0.01, (200, 1, 3))
+    filtered = one_euro_filter(still, 25.0, 1.0, 0.5)
+    assert filtered[50:].std() < 0.4 * still[50:].std()
+    moving = np.stack([2.0 * t, 0 * t, 0 * t], axis=-1)[:, None]  # 2 m/s
+    lag = {beta: np.abs(one_euro_filter(moving, 25.0, 1.0, beta) - moving)[100:].max() for beta in (0.0, 2.0)}
+    assert lag[2.0] < 0.3 * lag[0.0]
+    changed = still.copy()
+    changed[120:] += 1.0
+    np.testing.assert_array_equal(one_euro_filter(changed, 25.0, 1.0, 0.5)[:120], filtered[:120])  # causal
+    gap = still.copy()
+    gap[10] = np.nan
+    out = one_euro_filter(gap, 25.0, 1.0, 0.5)
+    assert np.isnan(out[10]).all() and np.isfinite(np.delete(out, 10, axis=0)).all()
+    with pytest.raises(ValueError, match="must be positive"):
+        one_euro_filter(still, 25.0, 0.0, 0.5)
 
 
 def test_gaussian_smooth_keeps_constants_and_lines_and_nan_frames():

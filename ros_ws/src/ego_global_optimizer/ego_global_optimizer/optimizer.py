@@ -156,6 +156,9 @@ class SegmentInputs:
     peaks: torch.Tensor = None        # (T, 15, 2) heatmap cells, NaN where none (conventional reprojection)
     previous_local: torch.Tensor = None
     previous_world: torch.Tensor = None
+    # Start each stage's search from its previous_* on the frames they cover (the rest at the
+    # data term) rather than from the data term everywhere: the sliding window's warm start.
+    warm_start: bool = False
 
 
 def _minimise(variable, energy, iterations):
@@ -194,12 +197,12 @@ class SegmentOptimizer:
                 parameter.requires_grad_(False)
 
     # The decoded segment of a stage: a function of its variable, plus the variable's start.
-    def _parametrise(self, prior, init, to_prior, from_prior):
+    def _parametrise(self, prior, start, to_prior, from_prior):
         if self.config.variable == "latent":
             with torch.no_grad():
-                start = prior.encode(to_prior(init)[None])
-            return start.clone().requires_grad_(True), lambda z: from_prior(prior.decode(z)[0])
-        return init.clone().requires_grad_(True), lambda x: x
+                latent = prior.encode(to_prior(start)[None])
+            return latent.clone().requires_grad_(True), lambda z: from_prior(prior.decode(z)[0])
+        return start.clone().requires_grad_(True), lambda x: x
 
     def _prior_penalty(self, prior, weight, x, to_prior):
         if self.config.variable == "joints" and prior is not None and weight > 0:
@@ -210,8 +213,9 @@ class SegmentOptimizer:
     def optimise_local(self, inputs):
         config, w = self.config, self.config.local_weights
         init = inputs.local_init
-        variable, decode = self._parametrise(self.local_prior, init, lambda x: x, lambda x: x)
         overlap = 0 if inputs.previous_local is None else len(inputs.previous_local)
+        start = torch.cat([inputs.previous_local, init[overlap:]]) if inputs.warm_start and overlap else init
+        variable, decode = self._parametrise(self.local_prior, start, lambda x: x, lambda x: x)
         valid_peaks = None
         if config.reprojection == "joints":
             valid_peaks = torch.isfinite(inputs.peaks).all(-1)
@@ -245,8 +249,9 @@ class SegmentOptimizer:
             frame_r, frame_t = prior_frames(prior.kind, init[None], inputs.cam_to_world[None])
             to_prior = lambda x: to_prior_frame(x[None], frame_r, frame_t)[0]  # noqa: E731
             from_prior = lambda x: from_prior_frame(x[None], frame_r, frame_t)[0]  # noqa: E731
-        variable, decode = self._parametrise(prior, init, to_prior, from_prior)
         overlap = 0 if inputs.previous_world is None else len(inputs.previous_world)
+        start = torch.cat([inputs.previous_world, init[overlap:]]) if inputs.warm_start and overlap else init
+        variable, decode = self._parametrise(prior, start, to_prior, from_prior)
 
         def energy():
             x = decode(variable)
@@ -329,6 +334,35 @@ class _Frame:
     cam_to_world: np.ndarray
 
 
+def checked_frame(heatmaps, local_pose, cam_to_world, stamp):
+    """One input frame, checked: ValueError naming what is wrong."""
+    heatmaps = np.asarray(heatmaps, dtype=np.float32)
+    local_pose = np.asarray(local_pose, dtype=np.float64)
+    if heatmaps.ndim != 3 or heatmaps.shape[0] != NUM_JOINTS or heatmaps.shape[1] != heatmaps.shape[2]:
+        raise ValueError(f"heatmaps must be ({NUM_JOINTS}, S, S), got {heatmaps.shape}")
+    if local_pose.shape != (NUM_JOINTS, 3) or not np.isfinite(local_pose).all():
+        raise ValueError(f"local_pose must be finite ({NUM_JOINTS}, 3), got shape {local_pose.shape}")
+    pose = np.full((4, 4), np.nan) if cam_to_world is None else np.asarray(cam_to_world, dtype=np.float64)
+    if pose.shape != (4, 4):
+        raise ValueError(f"cam_to_world must be (4, 4), got {pose.shape}")
+    return _Frame(stamp, heatmaps, local_pose, pose)
+
+
+def segment_inputs(frames, poses, bone_lengths, config):
+    """SegmentInputs of frames (_Frame) with their filled metric camera poses (T, 4, 4)."""
+    heatmaps = torch.from_numpy(np.stack([f.heatmaps for f in frames]))
+    inputs = SegmentInputs(
+        heatmaps=heatmaps, local_init=torch.from_numpy(np.stack([f.local for f in frames])).float(),
+        cam_to_world=torch.from_numpy(np.nan_to_num(poses)).float(),
+        bone_lengths=torch.from_numpy(np.asarray(bone_lengths)).float())
+    if config.reprojection == "joints":
+        uv, value = MO2CAP2_CROP.heatmap_peaks(heatmaps.numpy())
+        cells = MO2CAP2_CROP.fisheye_to_grid(uv, MO2CAP2_CROP.heatmap_size)
+        cells[value <= 0] = np.nan
+        inputs.peaks = torch.from_numpy(cells).float()
+    return inputs
+
+
 @dataclass
 class SegmentTiming:
     local_ms: list = field(default_factory=list)
@@ -373,17 +407,9 @@ class SequenceOptimizer:
     def push(self, heatmaps, local_pose, cam_to_world=None, stamp=None):
         """Add one frame: heatmaps (15, S, S), local pose (15, 3) camera frame, camera-to-world
         (4, 4) or None/NaN when odometry has no pose. Returns the frames finalised by it."""
-        heatmaps = np.asarray(heatmaps, dtype=np.float32)
-        local_pose = np.asarray(local_pose, dtype=np.float64)
-        if heatmaps.ndim != 3 or heatmaps.shape[0] != NUM_JOINTS or heatmaps.shape[1] != heatmaps.shape[2]:
-            raise ValueError(f"heatmaps must be ({NUM_JOINTS}, S, S), got {heatmaps.shape}")
-        if local_pose.shape != (NUM_JOINTS, 3) or not np.isfinite(local_pose).all():
-            raise ValueError(f"local_pose must be finite ({NUM_JOINTS}, 3), got shape {local_pose.shape}")
-        pose = np.full((4, 4), np.nan) if cam_to_world is None else np.asarray(cam_to_world, dtype=np.float64)
-        if pose.shape != (4, 4):
-            raise ValueError(f"cam_to_world must be (4, 4), got {pose.shape}")
-        self._frames.append(_Frame(stamp, heatmaps, local_pose, pose))
-        self._bone_sum += np.linalg.norm(local_pose - local_pose[list(PARENTS)], axis=-1)
+        frame = checked_frame(heatmaps, local_pose, cam_to_world, stamp)
+        self._frames.append(frame)
+        self._bone_sum += np.linalg.norm(frame.local - frame.local[list(PARENTS)], axis=-1)
         self._bone_count += 1
         if self.frames_received - self._next_start >= self.config.segment_length:
             self._run_segment(self._next_start)
@@ -425,16 +451,7 @@ class SequenceOptimizer:
         count = len(frames)
         frames = frames + [frames[-1]] * (length - count)  # a stream shorter than a segment: repeat its last frame
         poses, source, scale = self._segment_poses(frames, start)
-        heatmaps = torch.from_numpy(np.stack([f.heatmaps for f in frames]))
-        inputs = SegmentInputs(
-            heatmaps=heatmaps, local_init=torch.from_numpy(np.stack([f.local for f in frames])).float(),
-            cam_to_world=torch.from_numpy(np.nan_to_num(poses)).float(),
-            bone_lengths=torch.from_numpy(self._bone_sum / self._bone_count).float())
-        if self.config.reprojection == "joints":
-            uv, value = MO2CAP2_CROP.heatmap_peaks(heatmaps.numpy())
-            cells = MO2CAP2_CROP.fisheye_to_grid(uv, MO2CAP2_CROP.heatmap_size)
-            cells[value <= 0] = np.nan
-            inputs.peaks = torch.from_numpy(cells).float()
+        inputs = segment_inputs(frames, poses, self._bone_sum / self._bone_count, self.config)
         shared = [start + i for i in range(count) if start + i in self._previous]  # frames 0..K-1
         if shared:
             inputs.previous_local = torch.from_numpy(np.stack([self._previous[i][0] for i in shared])).float()
