@@ -223,3 +223,30 @@ def test_each_stream_is_published_rigid_once_its_skeleton_froze_with_orientation
     assert fixed.std(axis=0).max() < 1e-9
     figures = live.report()[2]
     assert figures["frames_rigid"] == 18 and figures["skeleton_frozen"] == 0  # the second stream has been flushed
+
+
+def test_sliding_mode_gives_each_frame_out_at_once_then_refined_by_its_segment(camera, priors, walk):
+    from ego_global_optimizer.sliding import SlidingOptimizer, optimize_sliding
+
+    clock = Clock()
+    config = OptimizerConfig()
+    live = LiveOptimizer(SequenceOptimizer(camera, *priors, config), StreamSettings(), clock,
+                         sliding=SlidingOptimizer(camera, *priors, config))
+    results = []
+    for i in range(36):
+        out = feed(live, walk, [i], clock)
+        if i < 12:  # with odometry at its stamp: this frame, on the process() that took it in
+            assert [r.source for r in out if not r.refined] == [("header", i)]
+        results += out  # frames 12-17 lack odometry: each waits pose_wait_s for it, and those after them
+    results += drain(live, clock)
+    first = [r for r in results if not r.refined]
+    refined = [r for r in results if r.refined]
+    assert [r.source[1] for r in first] == [r.source[1] for r in refined] == list(range(36))
+    sliding = optimize_sliding(camera, *priors, walk["heatmaps"], walk["init"], walk["slam"], config)
+    segment = optimize_sequence(camera, *priors, walk["heatmaps"], walk["init"], walk["slam"], config)
+    np.testing.assert_allclose(np.stack([r.world for r in first]), sliding.world, atol=1e-6)
+    np.testing.assert_allclose(np.stack([r.world for r in refined]), segment.world, atol=1e-6)
+    assert [r.pose_source for r in first] == list(sliding.pose_source)
+    assert list(sliding.pose_source[12:18]) == ["held"] * 6  # causal: lost odometry is held, not interpolated
+    figures = live.report()[2]
+    assert figures["frames_out"] == 36 and figures["frames_refined"] == 36 and figures["window_ms_p50"] > 0

@@ -148,12 +148,43 @@ def test_node_publishes_one_optimised_pose_per_frame_and_survives_bad_odometry(p
     assert "Traceback" not in processes.output(node)
 
 
+def test_sliding_mode_publishes_each_frame_then_its_refined_pose(processes, walk):
+    from ego_global_optimizer.sliding import optimize_sliding
+
+    node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}",
+                            "-p", "latency_mode:=sliding"])
+    processes.wait_for_output(node, "optimising")
+    peer = Peer()
+    refined = []
+    peer.node.create_subscription(PoseArray, topics.GLOBAL_POSE_REFINED, refined.append, topics.qos(200))
+    stamps = T0 + np.arange(20) / 25.0
+    try:
+        assert peer.connected(), processes.output(node)
+        for i in range(20):
+            peer.send_frame(walk, i, stamps[i], walk["cam_to_world"][i])
+        assert peer.spin_until(lambda: len(peer.received[topics.GLOBAL_POSE]) == 20 and len(refined) == 20, 20), \
+            processes.output(node)
+        priors = load_motion_prior("shipped", "local"), load_motion_prior("shipped", "global")
+        inputs = walk["heatmaps"][:20], walk["init"][:20], walk["cam_to_world"][:20]
+        sliding = optimize_sliding(walk["camera"], *priors, *inputs, OptimizerConfig())
+        segment = optimize_sequence(walk["camera"], *priors, *inputs, OptimizerConfig())
+        live = np.stack([convert.pose_array_to_joints(m) for m in peer.received[topics.GLOBAL_POSE]])
+        np.testing.assert_allclose(live, sliding.world, atol=1e-4)  # the first 5 s: not yet rigid
+        np.testing.assert_allclose(np.stack([convert.pose_array_to_joints(m) for m in refined]), segment.world,
+                                   atol=1e-4)
+        assert [m.header.stamp for m in refined] == [m.header.stamp for m in peer.received[topics.GLOBAL_POSE]]
+    finally:
+        peer.close()
+    assert processes.interrupt(node) == 0
+
+
 def test_bad_parameters_are_one_clear_line(processes):
     import subprocess
 
     for args, message in ((["-p", "segment_length:=8"], "segment_length must be 10"),
                           (["-p", "pose_source:=gps"], "parameter 'pose_source' must be one of odometry, pose"),
                           (["-p", "wearer_height_m:=-1.7"], "parameter 'wearer_height_m' must be a height in metres"),
+                          (["-p", "latency_mode:=fast"], "parameter 'latency_mode' must be one of segment, sliding"),
                           (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "local_prior:=/no/such.pt"],
                            "motion prior /no/such.pt: cannot load")):
         result = subprocess.run([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}", *args],

@@ -15,6 +15,9 @@ their topics; optimised frames out, each exactly once and in order.
 - stamps that jump back by more than ``stream_jump_s`` (a bag played again, a restarted camera)
   start a new stream, of frames and of odometry; a frame older than the previous one by less
   than that cannot be optimised in order and is counted as out of order;
+- with a :class:`~ego_global_optimizer.sliding.SlidingOptimizer` (``sliding``), every frame is
+  given out on the ``process()`` that takes it in, optimised in the window of the newest frames,
+  and again later, ``refined``, when its segment has been optimised (the segment mode's result);
 - each optimised frame is given out as :class:`~ego_global_optimizer.rigid.AvatarStream` poses it:
   fitted to the wearer's rigid skeleton once that froze (the stream's first ``freeze_after_s``),
   with joint orientations and each joint's confidence (its heatmap's peak).
@@ -72,6 +75,7 @@ class LiveResult:
     local_orientations: np.ndarray  # (15, 4) joint frames (x, y, z, w) in the camera frame
     world_orientations: np.ndarray  # (15, 4) in the world; NaN with the world pose
     rigid: bool                 # fitted to the stream's frozen skeleton
+    refined: bool = False       # sliding mode: the segment's result, after the frame's sliding one
 
 
 def heatmap_confidence(heatmaps):
@@ -92,11 +96,14 @@ _NEW_STREAM = object()  # queue marker: flush the current stream before the fram
 
 
 class LiveOptimizer:
-    def __init__(self, optimizer, settings=StreamSettings(), clock=time.monotonic, skeleton=SkeletonSettings()):
+    def __init__(self, optimizer, settings=StreamSettings(), clock=time.monotonic, skeleton=SkeletonSettings(),
+                 sliding=None):
         self.optimizer = optimizer  # SequenceOptimizer; touched only by process()
+        self.sliding = sliding      # SlidingOptimizer or None (segment mode); touched only by process()
         self.settings = settings
         self.skeleton = skeleton
-        self._avatar = AvatarStream(skeleton)  # touched only by process()
+        self._avatar = AvatarStream(skeleton)  # the first output's; touched only by process()
+        self._refined_avatar = AvatarStream(skeleton)  # the refined output's (sliding mode)
         self.clock = clock
         self._lock = threading.Lock()
         self._pairer = FramePairer()
@@ -109,6 +116,7 @@ class LiveOptimizer:
         self._given_out = 0
         self.counts = Counter()
         self.segment_ms = deque(maxlen=100)   # compute time of the recent segments
+        self.window_ms = deque(maxlen=250)    # and of the recent sliding windows
         self.wait_ms = deque(maxlen=250)      # paired -> given out, the recent frames
         self._last_report = (None, Counter())
 
@@ -120,9 +128,10 @@ class LiveOptimizer:
         """Optimise one throwaway segment of a still ``local_pose`` (15, 3): torch's first-call
         set-up costs about a second, which would otherwise delay the first frames of a stream."""
         heatmaps = np.zeros(HEATMAPS_SHAPE, np.float32)
-        for _ in range(self.optimizer.config.segment_length):
-            self.optimizer.push(heatmaps, local_pose, np.eye(4))
-        self.optimizer.flush()
+        for optimizer in filter(None, (self.optimizer, self.sliding)):
+            for _ in range(optimizer.config.segment_length):
+                optimizer.push(heatmaps, local_pose, np.eye(4))
+            optimizer.flush()
 
     # ------------------------------------------------------------------ inputs (any thread)
 
@@ -195,7 +204,8 @@ class LiveOptimizer:
         return sum(isinstance(item, _Waiting) for item in self._queue) + self._pushed - self._given_out
 
     def process(self):
-        """Optimise what is ready; returns the frames given out (LiveResult, in order)."""
+        """Optimise what is ready; returns the frames given out (LiveResult; in order, the
+        refined ones among them too)."""
         results = []
         for item in self._take_ready():
             if item is _NEW_STREAM:
@@ -206,6 +216,11 @@ class LiveOptimizer:
             self._sources[self._pushed] = frame
             self._pushed += 1
             began = time.perf_counter()
+            if self.sliding is not None:
+                window = self.sliding.push(frame.heatmaps, frame.local_pose, pose, stamp=frame.stamp)
+                self.window_ms.append(1000.0 * (time.perf_counter() - began))
+                results += self._results([window], self._avatar, refined=False)
+                began = time.perf_counter()
             done = self.optimizer.push(frame.heatmaps, frame.local_pose, pose, stamp=frame.stamp)
             if done:
                 self.segment_ms.append(1000.0 * (time.perf_counter() - began))
@@ -250,26 +265,39 @@ class LiveOptimizer:
             self.counts["segments"] += 1
             self.counts["flushes"] += 1
         results = self._given(done)
+        if self.sliding is not None:
+            self.sliding.flush()
         self._pushed = self._given_out = 0
-        self._avatar = AvatarStream(self.skeleton)
+        self._avatar, self._refined_avatar = AvatarStream(self.skeleton), AvatarStream(self.skeleton)
         return results
 
     def _given(self, frames):
-        now = self.clock()
-        out = []
-        sources = [self._sources.pop(frame.index) for frame in frames]
-        confidences = [heatmap_confidence(w.heatmaps) for w in sources]
-        avatars = self._avatar.poses([f.stamp for f in frames], [f.world for f in frames],
-                                     [f.local for f in frames], confidences) if frames else []
-        for frame, waiting, confidence, avatar in zip(frames, sources, confidences, avatars):
-            out.append(LiveResult(frame.stamp, waiting.source, avatar.local, avatar.world, frame.pose_source,
-                                  frame.scale, waiting.paired_at, confidence, avatar.local_orientations,
-                                  avatar.world_orientations, avatar.rigid))
-            self.counts["frames_rigid"] += avatar.rigid
-            self.wait_ms.append(1000.0 * (now - waiting.paired_at))
-            self.counts[f"pose_{frame.pose_source}"] += 1
+        """The segment optimiser's frames: the output (segment mode) or the refined one (sliding)."""
+        out = self._results(frames, self._avatar if self.sliding is None else self._refined_avatar,
+                            refined=self.sliding is not None)
+        for frame in frames:
+            del self._sources[frame.index]
         self._given_out += len(frames)
-        self.counts["frames_out"] += len(frames)
+        return out
+
+    def _results(self, frames, avatar, refined):
+        if not frames:
+            return []
+        now = self.clock()
+        sources = [self._sources[frame.index] for frame in frames]
+        confidences = [heatmap_confidence(w.heatmaps) for w in sources]
+        avatars = avatar.poses([f.stamp for f in frames], [f.world for f in frames], [f.local for f in frames],
+                               confidences)
+        out = []
+        for frame, waiting, confidence, pose in zip(frames, sources, confidences, avatars):
+            out.append(LiveResult(frame.stamp, waiting.source, pose.local, pose.world, frame.pose_source,
+                                  frame.scale, waiting.paired_at, confidence, pose.local_orientations,
+                                  pose.world_orientations, pose.rigid, refined))
+            if not refined:
+                self.counts["frames_rigid"] += pose.rigid
+                self.wait_ms.append(1000.0 * (now - waiting.paired_at))
+                self.counts[f"pose_{frame.pose_source}"] += 1
+        self.counts["frames_refined" if refined else "frames_out"] += len(frames)
         return out
 
     # ------------------------------------------------------------------ diagnostics
@@ -310,6 +338,7 @@ class LiveOptimizer:
             "frames_pose_interpolated": counts["pose_interpolated"], "frames_pose_held": counts["pose_held"],
             "frames_without_world_pose": counts["pose_none"], "streams_flushed": counts["flushes"],
             "frames_rigid": counts["frames_rigid"], "skeleton_frozen": int(self._avatar.skeleton.frozen),
+            "frames_refined": counts["frames_refined"], "window_ms_p50": percentile(self.window_ms, 50),
         }
         problems = []
         if lost:

@@ -13,6 +13,10 @@ publishes for every frame, stamped with that frame's stamp:
   when no camera pose was ever known),
 - ``/ego/global_skeleton`` (MarkerArray for RViz / Foxglove, coloured by confidence).
 
+With ``latency_mode: sliding`` these come on the frame's arrival (the newest frames' window
+optimised, :mod:`ego_global_optimizer.sliding`), and each frame's segment-optimised pose follows
+on ``/ego/global_pose/refined``; with ``segment`` (the default) they come when its segment is done.
+
 The poses carry each joint's orientation (:mod:`ego_msgs_py.bone_frames`) and, from the end of
 each stream's first ``skeleton_freeze_after_s``, are fitted to the wearer's rigid skeleton
 (:class:`~ego_global_optimizer.rigid.AvatarStream`).
@@ -59,6 +63,7 @@ def _default_parameters():
         "segment_length": config.segment_length,
         "segment_overlap": config.overlap,
         "iterations": config.iterations,
+        "latency_mode": "segment",
         "scale_mode": config.scale_mode,
         "pose_source": "odometry",
         "odometry_topic": topics.CAMERA_ODOM,
@@ -93,8 +98,9 @@ def optimizer_config(values):
         except ValueError as err:
             raise ParameterError(f"parameters: {err}") from None
 
-    for name in ("pose_source", "scale_mode"):
-        allowed = {"pose_source": ("odometry", "pose"), "scale_mode": ("metric", "body")}[name]
+    for name in ("pose_source", "scale_mode", "latency_mode"):
+        allowed = {"pose_source": ("odometry", "pose"), "scale_mode": ("metric", "body"),
+                   "latency_mode": ("segment", "sliding")}[name]
         if values[name] not in allowed:
             raise ParameterError(f"parameter '{name}' must be one of {', '.join(allowed)}, got {values[name]!r}")
     for name in ("threads", "qos_depth"):
@@ -140,8 +146,13 @@ class GlobalOptimizerNode(Node):
             global_prior = load_motion_prior(p["global_prior"], "global")
         except ValueError as err:
             raise ParameterError(str(err)) from None
+        sliding = None
+        if p["latency_mode"] == "sliding":
+            from .sliding import SlidingOptimizer
+
+            sliding = SlidingOptimizer(camera, local_prior, global_prior, config)
         self.live = LiveOptimizer(SequenceOptimizer(camera, local_prior, global_prior, config), stream,
-                                  skeleton=skeleton)
+                                  skeleton=skeleton, sliding=sliding)
         self.live.warm_up(local_prior.mean.double().numpy().reshape(-1, 3))  # the prior's mean pose
         self.world_frame = p["world_frame"]
         self.log = ThrottledLog(self.get_logger())
@@ -149,6 +160,8 @@ class GlobalOptimizerNode(Node):
         depth = p["qos_depth"]
         self.global_pub = self.create_publisher(PoseArray, topics.GLOBAL_POSE, topics.qos(depth))
         self.local_pub = self.create_publisher(PoseArray, topics.LOCAL_POSE_OPTIMIZED, topics.qos(depth))
+        self.refined_pub = (self.create_publisher(PoseArray, topics.GLOBAL_POSE_REFINED, topics.qos(depth))
+                            if sliding is not None else None)
         self.joints_pub = self.create_publisher(PointCloud2, topics.GLOBAL_JOINTS, topics.qos(depth))
         self.skeleton_pub = self.create_publisher(MarkerArray, topics.GLOBAL_SKELETON, topics.qos(topics.MARKER_DEPTH))
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.qos(10))
@@ -232,6 +245,11 @@ class GlobalOptimizerNode(Node):
         header = result.source
         world_header = convert.make_header(0.0, self.world_frame)
         world_header.stamp = header.stamp
+        if result.refined:
+            poses = (PoseArray(header=world_header) if result.pose_source == "none" else
+                     convert.joints_to_pose_array(result.world, world_header, result.world_orientations))
+            self.refined_pub.publish(poses)
+            return
         if result.pose_source == "none":
             self.global_pub.publish(PoseArray(header=world_header))
             self.joints_pub.publish(convert.joints_to_point_cloud(result.world, result.confidence, world_header))
