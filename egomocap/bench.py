@@ -11,7 +11,8 @@ changes nothing of the arithmetic), both on the oracle estimates of a real walk,
 ``rigid_output_ms_per_frame`` (the node's rigid skeleton and orientations per frame, on the same
 walk's optimised poses, :func:`rigid_output_ms_per_frame`), the live
 latency ``latency_ms_p50`` / ``latency_ms_p95`` (:func:`live_latency`: image -> its
-/ego/global_pose through the node graph over real DDS, at 25 fps) and ``machine``.
+/ego/global_pose through the node graph over real DDS, at 25 fps) and the same of the optimiser's
+sliding mode, ``latency_sliding_ms_p50`` / ``latency_sliding_ms_p95``, and ``machine``.
 """
 
 import json
@@ -157,10 +158,15 @@ def estimator_figures(calibration, repeats=9, frames=40, threads=2):
 LATENCY_FRAMES = 202
 
 
+# The optimiser node's modes whose live latency is measured, and the parameters that choose them.
+LATENCY_MODES = {"segment": {}, "sliding": {"latency_mode": "sliding"}}
+
+
 def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
     """Latency of the node graph: a bag of the demo clip played at its recorded 25 fps into both
     nodes (separate processes, DDS on loopback, a domain of this run's own); per frame, the
-    recorder's receive time of its /ego/global_pose minus that of its image. Medians over
+    recorder's receive time of its /ego/global_pose minus that of its image. For each of the
+    optimiser's LATENCY_MODES, run by run in turn (a busy machine slows both alike): medians over
     ``runs`` runs of each run's p50 and p95, and the frames that got no output in any run."""
     import tempfile
 
@@ -169,6 +175,7 @@ def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
     from egomocap.paths import REPOSITORY_DATA
     from egomocap.ros_env import claim_domain_id, localhost_environment
 
+    per_run, dropped = {mode: [] for mode in LATENCY_MODES}, dict.fromkeys(LATENCY_MODES, 0)
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
         bag = folder / "bag"
@@ -176,21 +183,26 @@ def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
         lease = claim_domain_id()
         try:
             env = localhost_environment(lease.domain_id)
-            per_run, dropped = [], 0
             for run in range(runs):
-                out = folder / f"run{run}"
-                out.mkdir()
-                result = live_run(bag, out, calibration, env, progress=lambda line: None)
-                live = live_results(bag, result.recording)
-                per_run.append(latency_figures(live.latency_ms))
-                dropped += len(set(live.stamps_in.tolist()) - set(live.stamps_out))
-                progress(f"bench: live run {run + 1}/{runs}: {per_run[-1]}")
+                for mode, parameters in LATENCY_MODES.items():
+                    out = folder / f"{mode}{run}"
+                    out.mkdir()
+                    result = live_run(bag, out, calibration, env, optimizer_parameters=parameters,
+                                      progress=lambda line: None)
+                    live = live_results(bag, result.recording)
+                    per_run[mode].append(latency_figures(live.latency_ms))
+                    dropped[mode] += len(set(live.stamps_in.tolist()) - set(live.stamps_out))
+                    progress(f"bench: live run {run + 1}/{runs}, {mode} mode: {per_run[mode][-1]}")
         finally:
             lease.release()
-    return {"latency_ms_p50": round(float(np.median([r["latency_ms_p50"] for r in per_run])), 1),
-            "latency_ms_p95": round(float(np.median([r["latency_ms_p95"] for r in per_run])), 1),
-            "latency": {"runs": runs, "frames_per_run": frames, "input_fps": 25.0, "frames_dropped": dropped,
-                        "per_run": per_run}}
+    figures = {}
+    for mode in LATENCY_MODES:
+        prefix = "latency" if mode == "segment" else f"latency_{mode}"
+        figures[f"{prefix}_ms_p50"] = round(float(np.median([r["latency_ms_p50"] for r in per_run[mode]])), 1)
+        figures[f"{prefix}_ms_p95"] = round(float(np.median([r["latency_ms_p95"] for r in per_run[mode]])), 1)
+        figures[prefix] = {"runs": runs, "frames_per_run": frames, "input_fps": 25.0, "frames_dropped": dropped[mode],
+                           "per_run": per_run[mode]}
+    return figures
 
 
 def mesh_renderer_figures(calibration, repeats=3):

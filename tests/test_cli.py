@@ -56,5 +56,7 @@ def test_bench_writes_its_figures(tmp_path):
     assert figures["machine"]["cores"] >= 1 and figures["machine"]["cpu"]
     # Live through the node graph at 25 fps: a frame waits for the rest of its 10-frame segment.
     assert 0 < figures["latency_ms_p50"] <= figures["latency_ms_p95"]
+    assert 0 < figures["latency_sliding_ms_p50"] <= figures["latency_sliding_ms_p95"]
+    assert figures["latency_sliding"]["frames_per_run"] == 202
     # Frames dropped are a figure of this machine's speed at the time, not a pass mark.
     assert figures["latency"]["frames_per_run"] == 202 and 0 <= figures["latency"]["frames_dropped"] <= 3 * 202

@@ -63,7 +63,7 @@ def test_sliding_is_close_to_the_segment_mode_and_better_than_the_raw_estimate(c
     figures = {name: pose_metrics(world, walk["truth"], 25.0)["global_mpjpe_mm"]
                for name, world in (("raw", raw), ("segment", segment.world), ("sliding", sliding.world))}
     print("Global MPJPE (mm):", {k: round(v, 1) for k, v in figures.items()})
-    # Measured 27.2 mm, against 22.8 for the segment mode (which sees 8 frames ahead) and 52.3 raw.
+    # Measured 26.5 mm, against 22.8 for the segment mode (which sees 8 frames ahead) and 52.3 raw.
     assert figures["sliding"] < 0.6 * figures["raw"] and figures["sliding"] < 1.3 * figures["segment"]
 
 

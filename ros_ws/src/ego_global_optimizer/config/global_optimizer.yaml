@@ -9,6 +9,7 @@ ego_global_optimizer:
     segment_overlap: 2        # frames shared by consecutive segments
     iterations: 3             # LBFGS iterations per stage and segment
     latency_mode: segment     # segment (each frame when its segment is done) or sliding (at once; refined later)
+    sliding_iterations: 1     # LBFGS iterations per stage and window in the sliding mode (warm-started)
     scale_mode: metric        # metric (odometry in metres) or body (estimate a monocular SLAM's scale)
     pose_source: odometry     # odometry (nav_msgs/Odometry) or pose (geometry_msgs/PoseStamped)
     odometry_topic: /ego/camera/odom

@@ -84,6 +84,9 @@ class OptimizerConfig:
     variable: str = "latent"          # latent | joints
     reprojection: str = "heatmap"     # heatmap | joints
     iterations: int = 3               # LBFGS iterations per stage and segment (tuned with the weights)
+    # Per stage and window in the sliding mode (sliding.py): warm-started, one goes most of the way
+    # (oracle, demo clip: Global MPJPE +2.4 % against 3) for 24 % less time per window.
+    sliding_iterations: int = 1
     scale_mode: str = "metric"        # metric (odometry in metres) | body (estimate the SLAM scale)
     # The body scale estimator's toe noise: about 1.6x the estimator's per-axis toe error (scale.py);
     # 8 cm suits the oracle estimator (README "Scale from the body").
@@ -98,8 +101,9 @@ class OptimizerConfig:
                               ("scale_mode", ("metric", "body"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)} (got {getattr(self, name)!r})")
-        if self.iterations < 1:
-            raise ValueError(f"iterations must be at least 1 (got {self.iterations})")
+        for name in ("iterations", "sliding_iterations"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1 (got {getattr(self, name)})")
 
     @property
     def stride(self):

@@ -6,7 +6,8 @@ optimises that window with both stages of :class:`~ego_global_optimizer.optimize
 result at once: strictly causal, no wait for a segment to fill. Each window
 - starts warm: each stage's search starts from the previous window's result shifted by one frame,
   with the new frame at its data term (the estimator's pose; in the world, that pose moved by its
-  camera pose), so ``config.iterations`` LBFGS iterations go further than from a cold start;
+  camera pose), so ``config.sliding_iterations`` LBFGS iterations (1) go about as far as the
+  segment mode's ``iterations`` (3) from a cold start;
 - holds on to what was given out: the continuity term ties its first nine frames to the previous
   window's (the segment mode ties the two overlap frames), so consecutive outputs agree;
 - fills camera poses as the segment mode does (interpolated between tracked frames of the window,
@@ -19,6 +20,7 @@ stream (nothing is left to give out: every frame was given out when pushed).
 """
 
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -34,7 +36,8 @@ class SlidingOptimizer:
 
     def __init__(self, camera, local_prior, global_prior, config=OptimizerConfig()):
         self.config = config
-        self.segment = SegmentOptimizer(camera, local_prior, global_prior, config)
+        self.segment = SegmentOptimizer(camera, local_prior, global_prior,
+                                        replace(config, iterations=config.sliding_iterations))
         self.timing = SegmentTiming()  # per window
         self._start_stream()
 
