@@ -117,6 +117,7 @@ class LiveOptimizer:
         self.counts = Counter()
         self.segment_ms = deque(maxlen=100)   # compute time of the recent segments
         self.window_ms = deque(maxlen=250)    # and of the recent sliding windows
+        self._unrefined = deque()             # sliding mode: (frame, pose) given out, not yet in a segment
         self.wait_ms = deque(maxlen=250)      # paired -> given out, the recent frames
         self._last_report = (None, Counter())
 
@@ -215,23 +216,36 @@ class LiveOptimizer:
             frame, pose = item
             self._sources[self._pushed] = frame
             self._pushed += 1
+            if self.sliding is None:
+                results += self._segment_push(frame, pose)
+                continue
             began = time.perf_counter()
-            if self.sliding is not None:
-                window = self.sliding.push(frame.heatmaps, frame.local_pose, pose, stamp=frame.stamp)
-                self.window_ms.append(1000.0 * (time.perf_counter() - began))
-                results += self._results([window], self._avatar, refined=False)
-                began = time.perf_counter()
-            done = self.optimizer.push(frame.heatmaps, frame.local_pose, pose, stamp=frame.stamp)
-            if done:
-                self.segment_ms.append(1000.0 * (time.perf_counter() - began))
-                self.counts["segments"] += 1
-            results += self._given(done)
+            window = self.sliding.push(frame.heatmaps, frame.local_pose, pose, stamp=frame.stamp)
+            self.window_ms.append(1000.0 * (time.perf_counter() - began))
+            results += self._results([window], self._avatar, refined=False)
+            self._unrefined.append((frame, pose))
+        # Sliding mode: the refinement waits while new frames' windows are given out, so that a
+        # segment never delays them; it takes its turn between frames, or, should frames come
+        # faster than that, one frame each call once two segments' worth wait (a bounded backlog).
+        if self._unrefined and not results:
+            while self._unrefined:
+                results += self._segment_push(*self._unrefined.popleft())
+        elif len(self._unrefined) > 2 * self.optimizer.config.segment_length:
+            results += self._segment_push(*self._unrefined.popleft())
         with self._lock:  # a half still alone after idle_flush_s has lost its partner
             self._pairer.expire(self.clock(), self.settings.idle_flush_s)
             self.counts["unmatched"] = self._pairer.unmatched
         if self._pushed > self._given_out and self._idle():
             results += self._flush()
         return results
+
+    def _segment_push(self, frame, pose):
+        began = time.perf_counter()
+        done = self.optimizer.push(frame.heatmaps, frame.local_pose, pose, stamp=frame.stamp)
+        if done:
+            self.segment_ms.append(1000.0 * (time.perf_counter() - began))
+            self.counts["segments"] += 1
+        return self._given(done)
 
     def _idle(self):
         with self._lock:
@@ -258,13 +272,16 @@ class LiveOptimizer:
     def _flush(self):
         """The stream's last frames; the optimiser then starts a new stream (bone lengths, scale
         and continuity start afresh)."""
+        results = []
+        while self._unrefined:
+            results += self._segment_push(*self._unrefined.popleft())
         began = time.perf_counter()
         done = self.optimizer.flush()
         if done:
             self.segment_ms.append(1000.0 * (time.perf_counter() - began))
             self.counts["segments"] += 1
             self.counts["flushes"] += 1
-        results = self._given(done)
+        results += self._given(done)
         if self.sliding is not None:
             self.sliding.flush()
         self._pushed = self._given_out = 0
