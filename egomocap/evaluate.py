@@ -125,22 +125,26 @@ class EgocentricTrajectory:
     mesh: object = None        # MeshClip for the "mesh" renderer, None for "capsules"
 
 
-# Frames posed at once: anny's posed meshes are 164 kB a frame.
+# Frames posed at once (anny's peak memory grows with it); the posed meshes are 164 kB a frame.
 POSE_CHUNK = 200
 
 
 @dataclass
 class MeshClip:
     """The anny body and look one clip is drawn with (one per clip and seed, as the capsule
-    scene's), and the mocap it is posed from."""
+    scene's), posed once for every frame of the clip: the clip's meshes are kept while it is
+    rendered (164 kB a frame) rather than posed again, which cost 18 ms a frame on this 2-core
+    machine beside the training, next to about 40 ms for a whole render."""
 
     body: object               # egomocap.render.anny_body.AnnyBody
     look: object               # egomocap.render.looks.MeshLook
-    mocap_joints: np.ndarray   # (T, 15, 3) world, the mocap's
-    world_from_head: np.ndarray  # (T, 4, 4) the mocap's head frames
+    posed_body: object         # egomocap.render.anny_body.PosedBody of all T frames
 
     def posed(self, start, stop):
-        return self.body.pose(self.mocap_joints[start:stop], self.world_from_head[start:stop])
+        from egomocap.render.anny_body import PosedBody
+
+        p = self.posed_body
+        return PosedBody(p.vertices[start:stop], p.joints[start:stop], p.world_from_camera[start:stop])
 
 
 def egocentric_trajectory(path, seed=0, slam_noise=SlamNoise(), max_frames=None, renderer="capsules"):
@@ -171,19 +175,20 @@ def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise()):
     and seed): the truth becomes the drawn body's joints and the camera on its head, and the SLAM
     is simulated from that camera."""
     from ego_msgs_py.transforms import apply_transform, invert_transform
-    from egomocap.render.anny_body import AnnyBody, BodyShape
+    from egomocap.render.anny_body import AnnyBody, BodyShape, PosedBody
     from egomocap.render.cli import name_seed
     from egomocap.render.looks import MeshLook
 
     name, mocap = trajectory.name, trajectory.gt_global
     body = AnnyBody(BodyShape.sample(np.random.default_rng([seed, name_seed(name), 0])))
     world_from_head = trajectory.cam_to_world @ invert_transform(HeadCamera().camera_from_head())
-    posed = [body.pose(mocap[start:start + POSE_CHUNK], world_from_head[start:start + POSE_CHUNK])
-             for start in range(0, len(mocap), POSE_CHUNK)]
-    joints = np.concatenate([p.joints for p in posed])
-    cam_to_world = np.concatenate([p.world_from_camera for p in posed])
+    chunks = [body.pose(mocap[start:start + POSE_CHUNK], world_from_head[start:start + POSE_CHUNK])
+              for start in range(0, len(mocap), POSE_CHUNK)]
+    posed = PosedBody(*(np.concatenate([getattr(c, key) for c in chunks])
+                        for key in ("vertices", "joints", "world_from_camera")))
+    joints, cam_to_world = posed.joints, posed.world_from_camera
     look = MeshLook.sample(np.random.default_rng([seed, name_seed(name), 1]), body, cam_to_world[:, :3, 3])
-    mesh = MeshClip(body, look, mocap, world_from_head)
+    mesh = MeshClip(body, look, posed)
     slam = simulate_slam(cam_to_world, FPS, slam_noise, seed=slam_seed(name, seed))
     return EgocentricTrajectory(name, trajectory.subject, apply_transform(invert_transform(cam_to_world), joints),
                                 cam_to_world, joints, slam, mesh)
