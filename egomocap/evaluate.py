@@ -67,8 +67,8 @@ class Settings:
     smooth_sigma_frames: float = 1.5         # these: `egomocap tune` on the val split, as the weights
     conventional_reprojection_weight: float = 0.01
     gmm_prior_weight: float = 0.3
-    one_euro_min_cutoff_hz: float = 1.0      # the one-euro filter of "+SLAM+one-euro" (Casiez et al. 2012)
-    one_euro_beta: float = 0.5               # cutoff Hz per m/s of joint speed
+    one_euro_min_cutoff_hz: float = 5.0      # the one-euro filter of "+SLAM+one-euro" (Casiez et al. 2012)
+    one_euro_beta: float = 0.0               # cutoff Hz per m/s of joint speed
 
 
 def default_settings():
@@ -680,7 +680,9 @@ TUNED_WEIGHTS = {"local_weights": ("reprojection", "smooth", "bone", "continuity
 WEIGHT_FACTORS = (0.25, 0.5, 2.0, 4.0)
 ITERATIONS = (3, 4, 6)
 SMOOTH_SIGMAS = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
-ONE_EURO_MIN_CUTOFFS_HZ = (0.3, 0.5, 1.0, 1.5, 2.0, 3.0, 5.0)
+# Tuned on val with the shipped estimator (mean of the three MPJPEs): 5 Hz and beta 0, 127.55 mm,
+# against 127.60 at 6 Hz, 127.66 at 4 Hz and 129.14 at the filter's usual 1 Hz, 0.5.
+ONE_EURO_MIN_CUTOFFS_HZ = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
 ONE_EURO_BETAS = (0.0, 0.1, 0.3, 0.5, 1.0, 2.0, 5.0)
 SINGLE_WEIGHT_FACTORS = (0.01, 0.1, 0.3, 3.0, 10.0, 100.0)
 
