@@ -24,6 +24,22 @@ DOMAIN = claim_domain_id()
 os.environ.update(localhost_environment(DOMAIN.domain_id))
 
 
+@pytest.fixture(scope="session")
+def camera():
+    """The Mo2Cap2 rig's fisheye camera (a module may define its own)."""
+    from ego_msgs_py.fisheye import FisheyeCamera
+
+    return FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
+
+
+@pytest.fixture(scope="session")
+def priors():
+    """The shipped local and global motion priors."""
+    from ego_global_optimizer.priors import load_motion_prior
+
+    return load_motion_prior("shipped", "local"), load_motion_prior("shipped", "global")
+
+
 def _full_data_missing():
     searched = ", ".join(map(str, full_data_candidates()))
     return f"the full development data set is absent (searched {searched}): {FULL_DATA_HINT}"

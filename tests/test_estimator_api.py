@@ -9,18 +9,12 @@ import yaml
 from torch import nn
 
 from ego_msgs_py.crop import MO2CAP2_CROP
-from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_NAMES
 from ego_pose_estimator.estimator import (SHIPPED_MODEL, estimator_fps, export_model, load_estimator,
                                           read_description)
 from ego_pose_estimator.network import EgoPoseNet, load_model, save_model
 
 from data_files import CALIBRATIONS
-
-
-@pytest.fixture(scope="module")
-def camera():
-    return FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
 
 
 @pytest.fixture(scope="module")

@@ -7,12 +7,10 @@ import pytest
 
 from ego_global_optimizer.live import LiveOptimizer, StreamSettings
 from ego_global_optimizer.optimizer import OptimizerConfig, SequenceOptimizer, optimize_sequence
-from ego_global_optimizer.priors import load_motion_prior
 from ego_msgs_py.crop import MO2CAP2_CROP
-from ego_msgs_py.fisheye import FisheyeCamera
 from egomocap.dataset import egocentric_clip
 
-from data_files import CALIBRATIONS, WALK
+from data_files import WALK
 
 T0 = 1_700_000_000.0
 FPS = 25.0
@@ -24,16 +22,6 @@ class Clock:
 
     def __call__(self):
         return self.now
-
-
-@pytest.fixture(scope="module")
-def camera():
-    return FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
-
-
-@pytest.fixture(scope="module")
-def priors():
-    return load_motion_prior("shipped", "local"), load_motion_prior("shipped", "global")
 
 
 @pytest.fixture(scope="module")

@@ -12,25 +12,13 @@ from ego_global_optimizer.optimizer import (OptimizerConfig, SequenceOptimizer, 
                                             smoothness)
 from ego_global_optimizer.priors import load_prior
 from ego_msgs_py.crop import MO2CAP2_CROP
-from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import PARENTS
 from ego_msgs_py.transforms import apply_transform, axis_rotation, make_transform
 from egomocap.dataset import egocentric_clip
 from egomocap.evaluate import MODELS
 from egomocap.metrics import pa_mpjpe
 
-from data_files import CALIBRATIONS, WALK
-
-
-
-@pytest.fixture(scope="module")
-def camera():
-    return FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
-
-
-@pytest.fixture(scope="module")
-def priors():
-    return load_prior(MODELS / "local_prior.pt"), load_prior(MODELS / "global_prior.pt")
+from data_files import WALK
 
 
 @pytest.fixture(scope="module")

@@ -21,11 +21,6 @@ NOISE = OracleNoise()
 
 
 @pytest.fixture(scope="module")
-def camera():
-    return FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
-
-
-@pytest.fixture(scope="module")
 def walk(camera):
     """02_01 (a walk, 72 frames at 25 fps) with the renderer's visibility labels."""
     _, local, cam_to_world = egocentric_clip(WALK)

@@ -5,26 +5,14 @@ import numpy as np
 import pytest
 
 from ego_global_optimizer.optimizer import OptimizerConfig, optimize_sequence
-from ego_global_optimizer.priors import load_motion_prior
 from ego_global_optimizer.sliding import SlidingOptimizer, optimize_sliding
 from ego_msgs_py.crop import MO2CAP2_CROP
-from ego_msgs_py.fisheye import FisheyeCamera
 from egomocap.dataset import egocentric_clip
 from egomocap.metrics import pose_metrics
 
-from data_files import CALIBRATIONS, WALK
+from data_files import WALK
 
 FRAMES = 60
-
-
-@pytest.fixture(scope="module")
-def camera():
-    return FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
-
-
-@pytest.fixture(scope="module")
-def priors():
-    return load_motion_prior("shipped", "local"), load_motion_prior("shipped", "global")
 
 
 @pytest.fixture(scope="module")

@@ -24,11 +24,6 @@ TRAIN_CLIP = REPO_MOCAP / "cmu_bvh_iclone/subjects/007/007_01.bvh"  # subject 00
 VAL_CLIP = REPO_MOCAP / "cmu_bvh_iclone/subjects/005/005_01.bvh"    # subject 005: val split
 
 
-@pytest.fixture(scope="module")
-def camera():
-    return FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
-
-
 def _dot_image(uv, radius=3):
     image = np.zeros((256, 256, 3), np.uint8)
     x, y = MO2CAP2_CROP.fisheye_to_grid(uv, 256)
