@@ -66,8 +66,10 @@ class SlidingOptimizer:
         self._bone_sum += np.linalg.norm(frame.local - frame.local[list(PARENTS)], axis=-1)
         if self.scale_estimator is not None:
             self.scale_estimator.add(frame.local[None], frame.cam_to_world[None])
-            if self._pushed % self.config.stride == 0 and self.scale_estimator.scale is not None:
-                self._scale = float(self.scale_estimator.scale)
+            if self._pushed % self.config.stride == 0:
+                estimate = self.scale_estimator.scale  # a solve over every pair so far: once
+                if estimate is not None:
+                    self._scale = float(estimate)
         return self._optimise_window()
 
     def flush(self):
