@@ -165,17 +165,39 @@ class SegmentInputs:
     warm_start: bool = False
 
 
-def _minimise(variable, energy, iterations):
+def _minimise(variable, decode, energy, iterations):
+    """The decoded segment, detached, after ``iterations`` LBFGS iterations on energy(decode(variable))."""
+    if iterations == 1:
+        return _first_lbfgs_step(variable, decode, energy)
     optimiser = torch.optim.LBFGS([variable], lr=1.0, max_iter=iterations, history_size=10,
                                   line_search_fn="strong_wolfe")
 
     def closure():
         optimiser.zero_grad()
-        value = energy()
+        value = energy(decode(variable))
         value.backward()
         return value
     optimiser.step(closure)
-    return variable.detach()
+    with torch.no_grad():
+        return decode(variable).detach()  # detached from the variable itself when decode is the identity
+
+
+def _first_lbfgs_step(variable, decode, energy):
+    """One LBFGS iteration as torch's LBFGS does it (max_iter=1), at a third less cost: a steepest
+    descent step of length min(1, 1/|g|_1) whose line search, given no evaluations to spare
+    (max_eval = 1), keeps the step if it lowers the energy and stays otherwise. LBFGS also takes
+    the gradient at the step, which nothing uses; here the check is a forward pass that is also
+    the output's decode."""
+    x = decode(variable)
+    value = energy(x)
+    value.backward()
+    gradient = variable.grad
+    # LBFGS's own tests for a stationary start (tolerance_grad, tolerance_change)
+    if float(gradient.abs().max()) <= 1e-7 or float((gradient * gradient).sum()) < 1e-9:
+        return x.detach()
+    with torch.no_grad():
+        trial = decode(variable - min(1.0, 1.0 / float(gradient.abs().sum())) * gradient)
+        return trial if float(energy(trial)) < float(value) else x.detach()
 
 
 class SegmentOptimizer:
@@ -225,8 +247,7 @@ class SegmentOptimizer:
             valid_peaks = torch.isfinite(inputs.peaks).all(-1)
             peaks = torch.nan_to_num(inputs.peaks)
 
-        def energy():
-            x = decode(variable)
+        def energy(x):
             cells = heatmap_cells(self.camera, x)
             if config.reprojection == "heatmap":
                 reprojection = -sample_heatmaps(inputs.heatmaps, cells).sum(-1).mean()
@@ -239,7 +260,7 @@ class SegmentOptimizer:
                 total = total + w.continuity * squared_distance(x[:overlap], inputs.previous_local)
             return total
 
-        return decode(_minimise(variable, energy, config.iterations)).detach()
+        return _minimise(variable, decode, energy, config.iterations)
 
     def optimise_global(self, local, inputs):
         """World poses (T, 15, 3) of optimised local poses (T, 15, 3)."""
@@ -257,15 +278,14 @@ class SegmentOptimizer:
         start = torch.cat([inputs.previous_world, init[overlap:]]) if inputs.warm_start and overlap else init
         variable, decode = self._parametrise(prior, start, to_prior, from_prior)
 
-        def energy():
-            x = decode(variable)
+        def energy(x):
             total = (w.pose * squared_distance(x, init) + w.smooth * smoothness(x)
                      + w.bone * bone_error(x, inputs.bone_lengths) + self._prior_penalty(prior, w.prior, x, to_prior))
             if overlap:
                 total = total + w.continuity * squared_distance(x[:overlap], inputs.previous_world)
             return total
 
-        return decode(_minimise(variable, energy, self.config.iterations)).detach()
+        return _minimise(variable, decode, energy, self.config.iterations)
 
     def optimise(self, inputs, global_stage=True):
         """(local (T, 15, 3), world (T, 15, 3), local_ms, global_ms) of one segment; the global
