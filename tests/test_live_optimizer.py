@@ -103,6 +103,25 @@ def test_a_frame_waits_for_its_odometry_then_goes_on_without(camera, priors, wal
     assert warn and "16 frames without odometry" in message and figures["frames_without_odometry"] == 16
 
 
+def test_a_frame_waits_for_odometry_that_lags_its_images(camera, priors, walk):
+    """SLAM gives each pose 0.12 s after its image (more than pose_tolerance_s): every frame
+    waits for it and is tracked, none is filled."""
+    clock = Clock()
+    live = live_optimizer(camera, priors, clock)
+    for i in range(12):
+        stamp = walk["stamps"][i]
+        live.add_local_pose(stamp, walk["init"][i])
+        live.add_heatmaps(stamp, walk["heatmaps"][i])
+        if i >= 3:
+            live.add_camera_pose(walk["stamps"][i - 3], walk["slam"][i - 3])
+        live.process()
+        clock.now += 1 / FPS
+    for i in range(9, 12):
+        live.add_camera_pose(walk["stamps"][i], walk["slam"][i])
+    drain(live, clock)
+    assert live.counts["odometry_tracked"] == 12 and live.counts["frames_out"] == 12
+
+
 def test_without_any_odometry_frames_come_out_with_no_world_pose(camera, priors, walk):
     clock = Clock()
     live = live_optimizer(camera, priors, clock)
@@ -140,15 +159,19 @@ def test_bad_estimator_outputs_are_refused_with_the_reason(camera, priors, walk)
     assert live.counts["heatmaps_refused"] == live.counts["local_pose_refused"] == 1 and live.pending() == 0
 
 
-def test_out_of_order_frames_are_counted_and_a_restarted_stream_is_flushed_first(camera, priors, walk):
+@pytest.mark.parametrize("mode", ["segment", "sliding"])
+def test_out_of_order_frames_are_counted_and_a_restarted_stream_is_flushed_first(camera, priors, walk, mode):
     clock = Clock()
-    live = live_optimizer(camera, priors, clock)
+    live = (live_optimizer if mode == "segment" else sliding_optimizer)(camera, priors, clock)
     results = feed(live, walk, range(14), clock)
     results += feed(live, walk, [5], clock, odometry=False)  # late by 0.36 s: cannot be optimised in order
     assert live.counts["out_of_order"] == 1
     walk_again = dict(walk, stamps=walk["stamps"] - 10.0)  # the same camera, 10 s earlier stamps
     results += feed(live, walk_again, range(12), clock) + drain(live, clock)
-    assert [r.source[1] for r in results] == list(range(14)) + list(range(12))
+    first = [r for r in results if not r.refined]  # the sliding mode's refined ones too, in their own order
+    assert [r.source[1] for r in first] == list(range(14)) + list(range(12))
+    if mode == "sliding":
+        assert [r.source[1] for r in results if r.refined] == list(range(14)) + list(range(12))
     assert live.counts["streams"] == 1 and live.counts["frames_out"] == 26
     warn, message, figures = live.report()
     assert warn and "1 frames lost" in message and figures["out_of_order_frames"] == 1
@@ -213,19 +236,28 @@ def test_each_stream_is_published_rigid_once_its_skeleton_froze_with_orientation
     assert figures["frames_rigid"] == 18 and figures["skeleton_frozen"] == 0  # the second stream has been flushed
 
 
+def sliding_optimizer(camera, priors, clock, config=OptimizerConfig(), **settings):
+    from ego_global_optimizer.sliding import SlidingOptimizer
+
+    return LiveOptimizer(SequenceOptimizer(camera, *priors, config), StreamSettings(**settings), clock,
+                         sliding=SlidingOptimizer(camera, *priors, config))
+
+
 def test_sliding_mode_gives_each_frame_out_at_once_then_refined_by_its_segment(camera, priors, walk):
-    from ego_global_optimizer.sliding import SlidingOptimizer, optimize_sliding
+    from ego_global_optimizer.sliding import optimize_sliding
 
     clock = Clock()
     config = OptimizerConfig()
-    live = LiveOptimizer(SequenceOptimizer(camera, *priors, config), StreamSettings(), clock,
-                         sliding=SlidingOptimizer(camera, *priors, config))
-    results = []
+    live = sliding_optimizer(camera, priors, clock, config, pose_wait_s=0.15)
+    results, out_at = [], {}
     for i in range(36):
         out = feed(live, walk, [i], clock)
-        if i < 12:  # with odometry at its stamp: this frame, on the process() that took it in
-            assert [r.source for r in out if not r.refined] == [("header", i)]
-        results += out  # frames 12-17 lack odometry: each waits pose_wait_s for it, and those after them
+        out_at.update({r.source[1]: i for r in out if not r.refined})
+        results += out
+    # Each frame on the process() that took it in, but for the start of the odometry gap (frames
+    # 12-17): frame 12 waits for its sample while odometry flows, and 13, 14 behind it, until
+    # none has come for pose_wait_s (at frame 15); from then on frames go on at once.
+    assert out_at == {i: 15 if 12 <= i < 15 else i for i in range(36)}
     results += drain(live, clock)
     first = [r for r in results if not r.refined]
     refined = [r for r in results if r.refined]

@@ -28,7 +28,7 @@ def test_poses_between_samples_are_interpolated_close_to_the_true_path(head_path
     rotation_error = np.arccos(np.clip((np.trace(between.pose[:3, :3].T @ head_path[11][:3, :3]) - 1) / 2, -1, 1))
     assert np.degrees(rotation_error) < 1.0
     assert odometry.pose_at(58 / 25.0 + 0.05).status == "pending"  # newer than the latest sample
-    assert odometry.pose_at(58 / 25.0 + 0.5).status == "missing"   # odometry stopped long before
+    assert odometry.pose_at(58 / 25.0 + 0.5).status == "pending"   # by any amount: the caller's wait decides
     assert odometry.pose_at(-0.5).status == "missing"
 
 

@@ -9,7 +9,9 @@ their topics; optimised frames out, each exactly once and in order.
 - each paired frame then waits, at most ``pose_wait_s`` (wall time), for the camera pose at its
   stamp from :class:`OdometryBuffer` (tracked or interpolated); a frame that gets none goes on
   without one and the optimiser fills it (held or interpolated), so no frame is dropped for want
-  of odometry;
+  of odometry. Frames wait only while odometry flows: once no sample has come for
+  ``pose_wait_s`` (a SLAM that lost tracking, or none at all), they go on at once, so a gap in the
+  odometry delays the output by ``pose_wait_s`` at most, once, at its start;
 - a stream that goes quiet for ``idle_flush_s`` (end of a bag, a stopped camera or estimator)
   is flushed: its last frames are optimised and given out, and what comes next is a new stream;
 - stamps that jump back by more than ``stream_jump_s`` (a bag played again, a restarted camera)
@@ -111,6 +113,7 @@ class LiveOptimizer:
         self._queue = deque()
         self._last_paired = None       # stamp of the latest frame queued
         self._last_arrival = None      # clock time of the latest frame queued
+        self._odometry_heard = None    # clock time of the latest odometry sample (or of the first frame)
         self._sources = {}             # optimiser frame index -> its _Waiting until given out
         self._pushed = 0               # frames given to the optimiser in this stream
         self._given_out = 0
@@ -167,6 +170,8 @@ class LiveOptimizer:
                 self._queue.append(_NEW_STREAM)
             self._queue.append(_Waiting(stamp, heatmaps, local_pose, source, now))
             self._last_paired, self._last_arrival = stamp, now
+            if self._odometry_heard is None:  # the odometry may start after the first frame
+                self._odometry_heard = now
             self.counts["frames_in"] += 1
 
     def add_camera_pose(self, stamp, cam_to_world):
@@ -186,6 +191,7 @@ class LiveOptimizer:
             except ValueError:
                 self.counts["odometry_refused"] += 1
                 raise
+            self._odometry_heard = self.clock()
             return note
 
     def refuse_camera_pose(self):
@@ -256,13 +262,15 @@ class LiveOptimizer:
         ready = []
         with self._lock:
             now = self.clock()
+            wait = self.settings.pose_wait_s
+            flowing = self._odometry_heard is not None and now - self._odometry_heard <= wait
             while self._queue:
                 item = self._queue[0]
                 if item is _NEW_STREAM:
                     ready.append(self._queue.popleft())
                     continue
                 answer = self._odometry.pose_at(item.stamp)
-                if answer.status == "pending" and now - item.paired_at <= self.settings.pose_wait_s:
+                if answer.status == "pending" and flowing and now - item.paired_at <= wait:
                     break
                 self._queue.popleft()
                 self.counts[f"odometry_{answer.status}"] += 1

@@ -7,8 +7,9 @@ stamp. :class:`OdometryBuffer` keeps the recent samples and answers, for a stamp
 - ``tracked``: a sample within ``match_s`` of it;
 - ``interpolated``: samples on both sides, each within ``tolerance_s`` of it (slerp of the
   rotation, linear in position);
-- ``pending``: the stamp is newer than the latest sample (within ``tolerance_s``), so the
-  odometry may still catch up: ask again later, or give up after the caller's deadline;
+- ``pending``: the stamp is newer than the latest sample, so the odometry may still catch up
+  (SLAM output lags its images, by more than ``tolerance_s`` at times): ask again later, or give
+  up after the caller's deadline;
 - ``missing``: no usable samples around it (a gap wider than the tolerance, older than what is
   kept, or none at all once the caller stops waiting). The optimiser then fills the pose
   (:func:`~ego_global_optimizer.optimizer.fill_camera_poses`).
@@ -67,7 +68,7 @@ class OdometryBuffer:
             if 0 <= j < len(self.stamps) and abs(self.stamps[j] - stamp) <= self.match_s:
                 return PoseAtStamp("tracked", self.poses[j].copy())
         if i == len(self.stamps):
-            return PoseAtStamp("pending" if stamp - self.stamps[-1] <= self.tolerance_s else "missing")
+            return PoseAtStamp("pending")
         if i == 0:
             return PoseAtStamp("missing")
         before, after = self.stamps[i - 1], self.stamps[i]
