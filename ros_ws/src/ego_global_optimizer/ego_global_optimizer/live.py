@@ -92,6 +92,7 @@ class _Waiting:
     local_pose: np.ndarray
     source: object
     paired_at: float
+    confidence: np.ndarray = None  # heatmap_confidence, once the frame is taken in
 
 
 _NEW_STREAM = object()  # queue marker: flush the current stream before the frames after it
@@ -220,6 +221,7 @@ class LiveOptimizer:
                 self.counts["streams"] += 1
                 continue
             frame, pose = item
+            frame.confidence = heatmap_confidence(frame.heatmaps)  # for its output, and its refined one
             self._sources[self._pushed] = frame
             self._pushed += 1
             if self.sliding is None:
@@ -310,7 +312,7 @@ class LiveOptimizer:
             return []
         now = self.clock()
         sources = [self._sources[frame.index] for frame in frames]
-        confidences = [heatmap_confidence(w.heatmaps) for w in sources]
+        confidences = [w.confidence for w in sources]
         avatars = avatar.poses([f.stamp for f in frames], [f.world for f in frames], [f.local for f in frames],
                                confidences)
         out = []

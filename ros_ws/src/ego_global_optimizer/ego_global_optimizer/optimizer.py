@@ -338,6 +338,18 @@ def fill_camera_poses(cam_to_world, last_known=None):
     return poses[offset:], source
 
 
+def metric_camera_poses(odometry, last_known, scale):
+    """:func:`fill_camera_poses` of odometry poses (T, 4, 4) and of the latest tracked pose before
+    them (or None), both in odometry units, their translations scaled to metres by ``scale``."""
+    metric = np.array(odometry, dtype=np.float64)
+    metric[:, :3, 3] *= scale
+    last = None
+    if last_known is not None:
+        last = np.array(last_known, dtype=np.float64)
+        last[:3, 3] *= scale
+    return fill_camera_poses(metric, last)
+
+
 # --------------------------------------------------------------------------------- sequences
 
 @dataclass
@@ -460,13 +472,7 @@ class SequenceOptimizer:
         scale = 1.0
         if self.scale_estimator is not None and self.scale_estimator.scale is not None:
             scale = float(self.scale_estimator.scale)
-        metric = raw.copy()
-        metric[:, :3, 3] *= scale
-        last = None
-        if self._last_pose is not None:
-            last = self._last_pose.copy()
-            last[:3, 3] *= scale
-        filled, source = fill_camera_poses(metric, last)
+        filled, source = metric_camera_poses(raw, self._last_pose, scale)
         return filled, source, scale
 
     def _run_segment(self, start):

@@ -28,7 +28,7 @@ import torch
 from ego_msgs_py.skeleton import NUM_JOINTS, PARENTS
 
 from .optimizer import (FrameResult, OptimizerConfig, SegmentOptimizer, SegmentTiming, checked_frame,
-                        fill_camera_poses, segment_inputs)
+                        metric_camera_poses, segment_inputs)
 
 
 class SlidingOptimizer:
@@ -83,14 +83,7 @@ class SlidingOptimizer:
         pad = length - len(frames)
         frames = [frames[0]] * pad + frames
         raw = np.stack([f.cam_to_world for f in frames])
-        raw[:pad] = raw[pad]
-        metric = raw.copy()
-        metric[:, :3, 3] *= self._scale
-        last = None
-        if self._last_pose is not None:
-            last = self._last_pose.copy()
-            last[:3, 3] *= self._scale
-        poses, source = fill_camera_poses(metric, last)
+        poses, source = metric_camera_poses(raw, self._last_pose, self._scale)
         inputs = segment_inputs(frames, poses, self._bone_sum / self._pushed, self.config)
         has_pose = source != "none"
         inputs.warm_start = True
