@@ -32,7 +32,7 @@ from egomocap.dataset import FPS
 
 DEMO_CLIP = Path("mocap") / "cmu_asfamc" / "subjects" / "02" / "02_10.amc"  # in the repository data
 DEMO_SECONDS = 20.0
-RECORDED_TOPICS = (topics.GLOBAL_POSE, topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_JOINTS, topics.GLOBAL_SKELETON,
+RECORDED_TOPICS = (topics.GLOBAL_POSE, topics.GLOBAL_POSE_REFINED, topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_JOINTS, topics.GLOBAL_SKELETON,
                    topics.HEATMAPS,
                    topics.LOCAL_POSE, topics.DIAGNOSTICS, topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)
 PLAYED_TOPICS = (topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)

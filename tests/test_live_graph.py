@@ -1,10 +1,10 @@
 """The whole graph live: a 20 s bag of a held-out clip played at its recorded timing into both
-nodes (separate processes, real DDS on loopback), the outputs recorded by `egomocap bag record`;
-one /ego/global_pose per frame with the frame's stamp, the live output equal to the offline
-`egomocap eval` of the same clip, rigid after its first 5 s and exported to a BVH that gives it
-back. Then the estimator node is restarted mid-stream, and the graph survives a truncated bag."""
+nodes (separate processes, real DDS on loopback, the default sliding mode), the outputs recorded
+by `egomocap bag record`; one /ego/global_pose and one /ego/global_pose/refined per frame with the
+frame's stamp, equal to the offline `egomocap eval` of the same clip (methods "ours_sliding" and
+"ours_rigid"), rigid after its first 5 s and exported to a BVH that gives it back. Then the
+estimator node is restarted mid-stream, and the graph survives a truncated bag."""
 
-import json
 import os
 import shutil
 import subprocess
@@ -17,7 +17,9 @@ from ego_msgs_py import topics
 from egomocap.bags import make_bag
 from ego_msgs_py.skeleton import JOINT_NAMES
 from egomocap.demo import METRIC_KEYS, latency_figures, live_results, live_run
+from egomocap.evaluate import prepare_clip, rigid_poses
 from egomocap.export import recording_poses, rigidity_figures, write_bvh
+from egomocap.metrics import pose_metrics
 
 from bvh_reader import bvh_to_ros, read_bvh
 from data_files import CALIBRATIONS, DEMO_CLIP, LOSSLESS_ESTIMATOR
@@ -41,6 +43,20 @@ def bag(tmp_path_factory):
 PATIENT_OPTIMIZER = {"odometry_keep_s": 60.0, "idle_flush_s": 5.0}
 
 
+def recorded_world(recording, topic, stamps_in):
+    """(N, 15, 3) world poses recorded on ``topic`` per played frame (NaN where none), each frame once."""
+    from ego_msgs_py import convert
+    from egomocap.bags import read_messages
+
+    index = {int(s): i for i, s in enumerate(stamps_in)}
+    world, seen = np.full((len(stamps_in), 15, 3), np.nan), []
+    for _, msg in read_messages(recording, topic):
+        seen.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+        world[index[seen[-1]]] = convert.pose_array_to_joints(msg)
+    assert sorted(seen) == list(stamps_in), f"{topic}: not one message per frame"
+    return world
+
+
 def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
     run = live_run(bag, tmp_path, CALIBRATIONS["mo2cap2"], dict(os.environ), progress=lambda line: None,
                    estimator_parameters=LOSSLESS_ESTIMATOR, optimizer_parameters=PATIENT_OPTIMIZER)
@@ -51,18 +67,25 @@ def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
 
     offline_dir = tmp_path / "offline"
     subprocess.run([sys.executable, "-m", "egomocap.cli", "eval", "--mocap", str(CLIP), "--max-frames", str(FRAMES),
-                    "--methods", "ours", "ours_rigid", "--calibration", str(CALIBRATIONS["mo2cap2"]), "--jobs", "1",
-                    "--out", str(offline_dir / "REPORT.json"), "--save-predictions", str(offline_dir)],
+                    "--methods", "ours", "ours_rigid", "ours_sliding", "--calibration", str(CALIBRATIONS["mo2cap2"]),
+                    "--jobs", "1", "--out", str(offline_dir / "REPORT.json"), "--save-predictions", str(offline_dir)],
                    check=True, capture_output=True, timeout=600)
     offline = np.load(next(offline_dir.glob("*.npz")))
     np.testing.assert_allclose(live.gt, offline["gt_global"], atol=1e-6)
-    difference_mm = 1000 * np.linalg.norm(live.world - offline["ours_rigid"], axis=-1)  # as published
-    assert difference_mm.max() < 1.0, f"live differs from offline by up to {difference_mm.max():.3f} mm"
-    report = json.loads((offline_dir / "REPORT.json").read_text())["methods"]["ours_rigid"]
+    # As published: the sliding window's poses, fitted to the rigid skeleton after 5 s as the node
+    # does; the refined ones are the segment mode's ("ours_rigid").
+    heatmaps = prepare_clip(CLIP, CALIBRATIONS["mo2cap2"], estimator="shipped", max_frames=FRAMES).heatmaps
+    published = rigid_poses(offline["ours_sliding"], heatmaps)
+    refined = recorded_world(run.recording, topics.GLOBAL_POSE_REFINED, live.stamps_in)
+    for name, got, expected in (("sliding", live.world, published), ("refined", refined, offline["ours_rigid"])):
+        difference_mm = 1000 * np.linalg.norm(got - expected, axis=-1)
+        print(f"live {name} - offline: {difference_mm.max():.4f} mm at most")
+        assert difference_mm.max() < 1.0, f"live {name} differs from offline by up to {difference_mm.max():.3f} mm"
+    expected = pose_metrics(published, offline["gt_global"], 25.0)
     for key in METRIC_KEYS[:3]:
-        assert live.metrics[key] == pytest.approx(report[key], abs=1.0), key
+        assert live.metrics[key] == pytest.approx(expected[key], abs=0.1), key
     figures = latency_figures(live.latency_ms)
-    print(f"live graph latency: {figures}; max live - offline {difference_mm.max():.4f} mm")
+    print(f"live graph latency: {figures}")
     assert len(live.latency_ms) == FRAMES
 
     # Avatar output (#16): after the first 5 s a rigid skeleton, orientations along the bones,

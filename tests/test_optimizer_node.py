@@ -87,7 +87,7 @@ def test_node_publishes_one_optimised_pose_per_frame_and_survives_bad_odometry(p
     # A wearer height given: the limbs are rigid from the first frame (a measured skeleton would
     # freeze only after 5 s).
     node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}",
-                            "-p", "idle_flush_s:=0.5", "-p", "wearer_height_m:=1.7"])
+                            "-p", "idle_flush_s:=0.5", "-p", "wearer_height_m:=1.7", "-p", "latency_mode:=segment"])
     processes.wait_for_output(node, "optimising")
     peer = Peer()
     stamps = T0 + np.arange(FRAMES) / 25.0
@@ -151,8 +151,7 @@ def test_node_publishes_one_optimised_pose_per_frame_and_survives_bad_odometry(p
 def test_sliding_mode_publishes_each_frame_then_its_refined_pose(processes, walk):
     from ego_global_optimizer.sliding import optimize_sliding
 
-    node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}",
-                            "-p", "latency_mode:=sliding"])
+    node = processes.start([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}"])  # the default
     processes.wait_for_output(node, "optimising")
     peer = Peer()
     refined = []

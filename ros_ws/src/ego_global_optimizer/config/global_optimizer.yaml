@@ -8,7 +8,7 @@ ego_global_optimizer:
     segment_length: 10        # frames per optimised segment (the motion priors' window)
     segment_overlap: 2        # frames shared by consecutive segments
     iterations: 3             # LBFGS iterations per stage and segment
-    latency_mode: segment     # segment (each frame when its segment is done) or sliding (at once; refined later)
+    latency_mode: sliding     # sliding (each frame at once, refined later) or segment (when its segment is done)
     sliding_iterations: 1     # LBFGS iterations per stage and window in the sliding mode (warm-started)
     scale_mode: metric        # metric (odometry in metres) or body (estimate a monocular SLAM's scale)
     pose_source: odometry     # odometry (nav_msgs/Odometry) or pose (geometry_msgs/PoseStamped)

@@ -13,9 +13,10 @@ publishes for every frame, stamped with that frame's stamp:
   when no camera pose was ever known),
 - ``/ego/global_skeleton`` (MarkerArray for RViz / Foxglove, coloured by confidence).
 
-With ``latency_mode: sliding`` these come on the frame's arrival (the newest frames' window
-optimised, :mod:`ego_global_optimizer.sliding`), and each frame's segment-optimised pose follows
-on ``/ego/global_pose/refined``; with ``segment`` (the default) they come when its segment is done.
+With ``latency_mode: sliding`` (the default) these come on the frame's arrival (the newest
+frames' window optimised, :mod:`ego_global_optimizer.sliding`), and each frame's segment-optimised
+pose follows on ``/ego/global_pose/refined``; with ``segment`` (the paper's) they come when its
+segment is done, 0.3-0.45 s later.
 
 The poses carry each joint's orientation (:mod:`ego_msgs_py.bone_frames`) and, from the end of
 each stream's first ``skeleton_freeze_after_s``, are fitted to the wearer's rigid skeleton
@@ -63,7 +64,7 @@ def _default_parameters():
         "segment_length": config.segment_length,
         "segment_overlap": config.overlap,
         "iterations": config.iterations,
-        "latency_mode": "segment",
+        "latency_mode": "sliding",
         "sliding_iterations": config.sliding_iterations,
         "scale_mode": config.scale_mode,
         "pose_source": "odometry",
