@@ -10,9 +10,10 @@ iterations; its weights are seeded random ones, as the 130 MB trained ones are n
 changes nothing of the arithmetic), both on the oracle estimates of a real walk,
 ``rigid_output_ms_per_frame`` (the node's rigid skeleton and orientations per frame, on the same
 walk's optimised poses, :func:`rigid_output_ms_per_frame`), the live
-latency ``latency_ms_p50`` / ``latency_ms_p95`` (:func:`live_latency`: image -> its
-/ego/global_pose through the node graph over real DDS, at 25 fps) and the same of the optimiser's
-sliding mode, ``latency_sliding_ms_p50`` / ``latency_sliding_ms_p95``, and ``machine``.
+latency (:func:`live_latency`: image -> its /ego/global_pose through the node graph over real DDS,
+at 25 fps) of each of the optimiser's modes, ``latency_sliding_ms_p50`` / ``_p95`` and
+``latency_segment_ms_p50`` / ``_p95``, with the default mode's as ``latency_ms_p50`` /
+``latency_ms_p95``, and ``machine``.
 """
 
 import json
@@ -159,7 +160,7 @@ LATENCY_FRAMES = 202
 
 
 # The optimiser node's modes whose live latency is measured, and the parameters that choose them.
-LATENCY_MODES = {"segment": {}, "sliding": {"latency_mode": "sliding"}}
+LATENCY_MODES = {"sliding": {"latency_mode": "sliding"}, "segment": {"latency_mode": "segment"}}
 
 
 def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
@@ -167,15 +168,18 @@ def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
     nodes (separate processes, DDS on loopback, a domain of this run's own); per frame, the
     recorder's receive time of its /ego/global_pose minus that of its image. For each of the
     optimiser's LATENCY_MODES, run by run in turn (a busy machine slows both alike): medians over
-    ``runs`` runs of each run's p50 and p95, and the frames that got no output in any run."""
+    ``runs`` runs of each run's p50 and p95, the frames that got no output in any run, and each
+    node's CPU time per frame played (user + system, median over the runs)."""
     import tempfile
 
+    from ego_global_optimizer.node import DEFAULT_PARAMETERS
     from egomocap.bags import make_bag
     from egomocap.demo import DEMO_CLIP, latency_figures, live_results, live_run
     from egomocap.paths import REPOSITORY_DATA
     from egomocap.ros_env import claim_domain_id, localhost_environment
 
     per_run, dropped = {mode: [] for mode in LATENCY_MODES}, dict.fromkeys(LATENCY_MODES, 0)
+    cpu = {mode: [] for mode in LATENCY_MODES}
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
         bag = folder / "bag"
@@ -192,16 +196,23 @@ def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
                     live = live_results(bag, result.recording)
                     per_run[mode].append(latency_figures(live.latency_ms))
                     dropped[mode] += len(set(live.stamps_in.tolist()) - set(live.stamps_out))
+                    cpu[mode].append({package: 1000.0 * seconds / frames for package, seconds in result.cpu_s.items()})
                     progress(f"bench: live run {run + 1}/{runs}, {mode} mode: {per_run[mode][-1]}")
         finally:
             lease.release()
     figures = {}
     for mode in LATENCY_MODES:
-        prefix = "latency" if mode == "segment" else f"latency_{mode}"
-        figures[f"{prefix}_ms_p50"] = round(float(np.median([r["latency_ms_p50"] for r in per_run[mode]])), 1)
-        figures[f"{prefix}_ms_p95"] = round(float(np.median([r["latency_ms_p95"] for r in per_run[mode]])), 1)
-        figures[prefix] = {"runs": runs, "frames_per_run": frames, "input_fps": 25.0, "frames_dropped": dropped[mode],
-                           "per_run": per_run[mode]}
+        for q in ("p50", "p95"):
+            figures[f"latency_{mode}_ms_{q}"] = round(float(np.median([r[f"latency_ms_{q}"] for r in per_run[mode]])), 1)
+        figures[f"latency_{mode}"] = {
+            "runs": runs, "frames_per_run": frames, "input_fps": 25.0, "frames_dropped": dropped[mode],
+            "cpu_ms_per_frame": {package: round(float(np.median([c[package] for c in cpu[mode]])), 1)
+                                 for package in cpu[mode][0]},
+            "per_run": per_run[mode]}
+    default = DEFAULT_PARAMETERS["latency_mode"]
+    figures["latency_default_mode"] = default
+    figures["latency_ms_p50"], figures["latency_ms_p95"] = (figures[f"latency_{default}_ms_p50"],
+                                                            figures[f"latency_{default}_ms_p95"])
     return figures
 
 

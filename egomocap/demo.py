@@ -9,9 +9,11 @@
 4. ``bag play`` of the bag at its recorded timing, a separate process;
 5. the live /ego/global_pose against the ground truth with the benchmark's metrics, the
    latency of each frame (image received -> its /ego/global_pose received, both at the
-   recorder) and a PNG of the trajectory;
+   recorder; and of its /ego/global_pose/refined) and a PNG of the trajectory;
 6. the capture as ``capture.bvh`` for avatar tools (`egomocap export`), and how rigid and well
-   oriented the published skeleton was after its first 5 s.
+   oriented the published skeleton was after its first 5 s;
+7. steps 2-5 again with the optimiser's other latency mode (``segment``), so that the summary
+   gives both modes' latency and accuracy side by side (``modes``).
 
 :func:`live_run` (steps 2-4) and :func:`live_results` (step 5) also serve ``egomocap bench``'s
 latency figures and the integration test.
@@ -32,9 +34,9 @@ from egomocap.dataset import FPS
 
 DEMO_CLIP = Path("mocap") / "cmu_asfamc" / "subjects" / "02" / "02_10.amc"  # in the repository data
 DEMO_SECONDS = 20.0
-RECORDED_TOPICS = (topics.GLOBAL_POSE, topics.GLOBAL_POSE_REFINED, topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_JOINTS, topics.GLOBAL_SKELETON,
-                   topics.HEATMAPS,
-                   topics.LOCAL_POSE, topics.DIAGNOSTICS, topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)
+RECORDED_TOPICS = (topics.GLOBAL_POSE, topics.GLOBAL_POSE_REFINED, topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_JOINTS,
+                   topics.GLOBAL_SKELETON, topics.HEATMAPS, topics.LOCAL_POSE, topics.DIAGNOSTICS,
+                   topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)
 PLAYED_TOPICS = (topics.IMAGE_COMPRESSED, topics.CAMERA_ODOM)
 METRIC_KEYS = ("global_mpjpe_mm", "pa_mpjpe_mm", "ba_mpjpe_mm", "accel_error_mm_s2", "foot_skate_mm")
 
@@ -49,6 +51,15 @@ class LiveRun:
     plays: list           # (exit status, output) of each bag play
     record_output: str
     restarts: int = 0
+    cpu_s: dict = None    # package -> CPU seconds (user + system) its node used over the plays; None if restarted
+
+
+def process_cpu_s(pid):
+    """CPU seconds (user + system) a process has used so far (Linux /proc/PID/stat)."""
+    import os
+
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()  # after the command's name
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 SETTLE_TIMEOUT_S = 120.0  # after a play, the most the graph may take to give out its last frames
@@ -69,8 +80,12 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
     from egomocap.graph import NodeGraph, input_parameters
     from egomocap.graph_probe import GraphProbe
 
+    from ego_global_optimizer.node import DEFAULT_PARAMETERS
+
     out_dir = Path(out_dir)
     recording = out_dir / "recording"
+    sliding = (optimizer_parameters or {}).get("latency_mode", DEFAULT_PARAMETERS["latency_mode"]) == "sliding"
+    recorded = [t for t in RECORDED_TOPICS if sliding or t != topics.GLOBAL_POSE_REFINED]  # only the sliding mode has it
     parameters = {"ego_pose_estimator": {**input_parameters("compressed"), **(estimator_parameters or {})},
                   "ego_global_optimizer": dict(optimizer_parameters or {})}
     with NodeGraph(calibration, out_dir / "logs", parameters=parameters, env=env) as graph, \
@@ -81,16 +96,17 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
         progress(f"demo: node graph up in {time.monotonic() - began:.1f} s (logs in {out_dir / 'logs'})")
         record_log = open(out_dir / "logs" / "record.log", "w+")
         recorder = subprocess.Popen(egomocap_command("bag", "record", "--out", recording, "--storage", "mcap",
-                                                     *RECORDED_TOPICS),
+                                                     *recorded),
                                     stdout=record_log, stderr=subprocess.STDOUT, env=child_environment(env),
                                     process_group=0)  # out of Ctrl-C's reach: it stops after the play
         try:
             # The recorder on every topic; the nodes too on the inputs and the estimator's outputs.
-            expected = {t: 1 for t in RECORDED_TOPICS} | {topics.IMAGE_COMPRESSED: 2, topics.HEATMAPS: 2,
+            expected = {t: 1 for t in recorded} | {topics.IMAGE_COMPRESSED: 2, topics.HEATMAPS: 2,
                                                           topics.LOCAL_POSE: 2, topics.CAMERA_ODOM: 2}
             if not probe.wait_for_subscriptions(expected, 30.0):
                 raise RuntimeError("the recorder did not subscribe within 30 s:\n" + _tail(record_log))
             plays = []
+            nodes = {package: (node.proc.pid, process_cpu_s(node.proc.pid)) for package, node in graph.nodes.items()}
             for bag in [bags] if isinstance(bags, (str, Path)) else bags:
                 # Each played topic has two subscribers (a node and the recorder): wait until the
                 # player's publishers have matched both, or the first frames would be lost.
@@ -109,6 +125,9 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
                     progress(f"demo: warning: the nodes had not finished {settle_timeout_s:g} s after the play "
                              f"(estimator {probe.latest(topics.ESTIMATOR_STATUS)}, optimiser "
                              f"{probe.latest(topics.OPTIMIZER_STATUS)})")
+            cpu_s = {package: round(process_cpu_s(pid) - before, 2)
+                     if graph.nodes[package].proc.pid == pid and graph.nodes[package].running() else None
+                     for package, (pid, before) in nodes.items()}  # a restarted node's first life is gone
         finally:
             recorder.send_signal(2)
             try:
@@ -123,7 +142,7 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
         if exited:
             raise RuntimeError(f"node exited during the run: {exited}; logs in {out_dir / 'logs'}")
         restarts = sum(node.starts - 1 for node in graph.nodes.values())
-    return LiveRun(recording, plays, record_output, restarts)
+    return LiveRun(recording, plays, record_output, restarts, cpu_s)
 
 
 def _tail(log, size=3000):
@@ -145,7 +164,7 @@ class LiveResults:
 def live_results(bag, recording):
     """What the recording says about the run on ``bag``: per-frame poses, metrics, latency."""
     from ego_msgs_py import convert
-    from egomocap.bags import read_messages, received_times
+    from egomocap.bags import read_messages
     from egomocap.metrics import pose_metrics
 
     def stamp_ns(msg):
@@ -161,13 +180,19 @@ def live_results(bag, recording):
         stamps_out.append(stamp)
         if stamp in index and len(msg.poses):
             world[index[stamp]] = convert.pose_array_to_joints(msg)
-    images = received_times(recording, topics.IMAGE_COMPRESSED)
-    poses = received_times(recording, topics.GLOBAL_POSE)
-    latency = np.array([(poses[s] - images[s]) / 1e6 for s in stamps_in if s in images and s in poses])
+    latency = topic_latency_ms(recording, topics.GLOBAL_POSE)
     truth = np.stack([gt[int(s)] for s in stamps_in])
     finite = np.isfinite(world).all(axis=(1, 2))
     metrics = pose_metrics(world[finite], truth[finite], FPS) if finite.sum() >= 3 else {}
     return LiveResults(stamps_in, stamps_out, world, truth, latency, metrics)
+
+
+def topic_latency_ms(recording, topic):
+    """Per frame with both received: its message on ``topic`` received minus its image received (ms)."""
+    from egomocap.bags import received_times
+
+    images, outputs = received_times(recording, topics.IMAGE_COMPRESSED), received_times(recording, topic)
+    return np.array([(outputs[s] - images[s]) / 1e6 for s in images if s in outputs])
 
 
 def latency_figures(latency_ms):
@@ -185,6 +210,15 @@ def summary_table(summary):
     rows += [(key, f"{summary[key]:.1f}") for key in METRIC_KEYS if summary.get(key) is not None]
     rows += [(key.replace("_", " "), f"{summary[key]:.1f}" if summary[key] is not None else "n/a")
              for key in ("latency_ms_p50", "latency_ms_p95", "latency_ms_max")]
+    def pair(first, second):
+        return " / ".join("n/a" if value is None else f"{value:.1f}" for value in (first, second))
+
+    for mode, figures in summary.get("modes", {}).items():
+        rows += [(f"{mode} mode: latency p50 / p95 (ms)", pair(figures["latency_ms_p50"], figures["latency_ms_p95"])),
+                 (f"{mode} mode: global / PA-MPJPE (mm)", pair(figures["global_mpjpe_mm"], figures["pa_mpjpe_mm"]))]
+        if "refined_latency_ms_p50" in figures:
+            rows.append((f"{mode} mode: /refined latency p50 / p95 (ms)",
+                         pair(figures["refined_latency_ms_p50"], figures["refined_latency_ms_p95"])))
     skeleton = summary.get("skeleton_after_5_s")
     if skeleton:
         rows += [("bone length std after 5 s (mm, largest)", f"{skeleton['bone_length_std_mm_max']:.3f}"),
@@ -216,10 +250,17 @@ def run_demo(out, mocap=None, calibration=None, seconds=DEMO_SECONDS, progress=p
     bag = out / "bag"
     made = make_bag(mocap, bag, calibration, max_frames=int(round(seconds * FPS)), storage="mcap")
     progress(made.line())
+    from ego_global_optimizer.node import DEFAULT_PARAMETERS
+
+    default_mode = DEFAULT_PARAMETERS["latency_mode"]
+    other_mode = "segment" if default_mode == "sliding" else "sliding"
     lease = claim_domain_id()
     try:
         env = localhost_environment(lease.domain_id)
         run = live_run(bag, out, calibration, env, progress=progress)
+        progress(f"demo: again with latency_mode {other_mode}, for the summary's side-by-side figures")
+        other = live_run(bag, out / other_mode, calibration, env, optimizer_parameters={"latency_mode": other_mode},
+                         progress=progress)
     finally:
         lease.release()
     results = live_results(bag, run.recording)
@@ -228,7 +269,18 @@ def run_demo(out, mocap=None, calibration=None, seconds=DEMO_SECONDS, progress=p
                "frames_in": int(len(results.stamps_in)), "global_pose_msgs": len(results.stamps_out),
                "frames_without_pose": int((~finite).sum()),
                **{key: results.metrics.get(key) for key in METRIC_KEYS},
-               **latency_figures(results.latency_ms)}
+               **latency_figures(results.latency_ms), "latency_mode": default_mode}
+    modes = {}
+    for mode, live in ((default_mode, run), (other_mode, other)):
+        mode_results = results if live is run else live_results(bag, live.recording)
+        modes[mode] = {**latency_figures(mode_results.latency_ms),
+                       **{key: mode_results.metrics.get(key) for key in METRIC_KEYS[:4]},
+                       "cpu_ms_per_frame": {package: None if seconds is None else round(1000 * seconds / len(results.stamps_in), 1)
+                                            for package, seconds in live.cpu_s.items()}}
+        if mode == "sliding":
+            refined = latency_figures(topic_latency_ms(live.recording, topics.GLOBAL_POSE_REFINED))
+            modes[mode].update({key.replace("latency", "refined_latency"): value for key, value in refined.items()})
+    summary["modes"] = modes
     stamps, joints, orientations = recording_poses(run.recording)
     write_bvh(out / "capture.bvh", stamps, joints)
     summary["skeleton_after_5_s"] = rigidity_figures(stamps, joints, orientations)

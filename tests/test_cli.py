@@ -54,9 +54,13 @@ def test_bench_writes_its_figures(tmp_path):
     assert figures["paper_to_default_ratio"] > 1
     assert figures["rigid_output_ms_per_frame"] > 0
     assert figures["machine"]["cores"] >= 1 and figures["machine"]["cpu"]
-    # Live through the node graph at 25 fps: a frame waits for the rest of its 10-frame segment.
-    assert 0 < figures["latency_ms_p50"] <= figures["latency_ms_p95"]
-    assert 0 < figures["latency_sliding_ms_p50"] <= figures["latency_sliding_ms_p95"]
-    assert figures["latency_sliding"]["frames_per_run"] == 202
-    # Frames dropped are a figure of this machine's speed at the time, not a pass mark.
-    assert figures["latency"]["frames_per_run"] == 202 and 0 <= figures["latency"]["frames_dropped"] <= 3 * 202
+    # Live through the node graph at 25 fps, both modes; the default mode's as latency_ms_*.
+    assert figures["latency_default_mode"] == "sliding"
+    assert figures["latency_ms_p50"] == figures["latency_sliding_ms_p50"]
+    for mode in ("sliding", "segment"):
+        assert 0 < figures[f"latency_{mode}_ms_p50"] <= figures[f"latency_{mode}_ms_p95"]
+        details = figures[f"latency_{mode}"]
+        # Frames dropped are a figure of this machine's speed at the time, not a pass mark.
+        assert details["frames_per_run"] == 202 and 0 <= details["frames_dropped"] <= 202
+        assert set(details["cpu_ms_per_frame"]) == {"ego_pose_estimator", "ego_global_optimizer"}
+        assert all(value > 0 for value in details["cpu_ms_per_frame"].values())
