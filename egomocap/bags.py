@@ -16,10 +16,13 @@ PNG keeps the frames lossless, so the live estimates equal the offline ones.
 writes what it receives with the receive time as log time, so that latency is the log time of a
 result minus the log time of the image with the same stamp (:func:`received_times`).
 
+``bag convert`` writes any bag that :class:`Bag` reads as a new rosbag2, every message with its
+log time, in order.
+
 Other code reads bags with :class:`Bag`, :func:`bag_info`, :func:`read_messages` and
-:func:`received_times`, and may call :func:`make_bag`, :func:`play_bag` and :func:`record_bag`
-directly. A bag is a rosbag2 directory (metadata.yaml beside its storage files) or a bare .mcap or
-.db3 file.
+:func:`received_times`, and may call :func:`make_bag`, :func:`play_bag`, :func:`record_bag` and
+:func:`convert_bag` directly. A bag is a rosbag2 directory (metadata.yaml beside its storage
+files), a bare .mcap or .db3 file, or a ROS 1 .bag file (read as rosbag2, :mod:`egomocap.bag_ros1`).
 """
 
 import functools
@@ -109,7 +112,14 @@ class Bag:
         self.path = Path(path)
         if not self.path.exists():
             raise ValueError(f"bag {self.path}: no such file or directory")
-        self.made_by, self.damage, self._reader, self._scans = None, None, None, []
+        self.made_by, self.damage, self._reader, self._scans, self._ros1 = None, None, None, [], None
+        if self.path.is_file() and self.path.suffix.lower() == ".bag":
+            from egomocap.bag_ros1 import Ros1Bag
+
+            self._ros1, self.storage = Ros1Bag(self.path), "ros1"
+            self.topics = {name: BagTopic(name, msgtype, self._ros1.counts[name], "")
+                           for name, msgtype in self._ros1.msgtypes.items()}
+            return
         try:
             reader = Reader(self.path)
             reader.open()
@@ -132,6 +142,8 @@ class Bag:
         """The storage files."""
         if self._scans:
             return [scan.file for scan in self._scans]
+        if self._ros1 is not None:
+            return [self.path]
         storages = getattr(self._reader.storage, "storages", None)  # a directory's; a bare file is its own
         return [s.path for s in storages] if storages is not None else [self.path]
 
@@ -163,10 +175,13 @@ class Bag:
         if self._scans:
             yield from self._scanned(wanted)
             return
-        connections = [c for c in self._reader.connections if c.topic in wanted]
-        if not connections:
-            return
         try:
+            if self._ros1 is not None:
+                yield from self._ros1.messages(wanted)
+                return
+            connections = [c for c in self._reader.connections if c.topic in wanted]
+            if not connections:
+                return
             for connection, log_time, data in self._reader.messages(connections=connections):
                 yield connection.topic, log_time, bytes(data)
         except Exception as err:  # whichever reader layer fails, the readable part ends here
@@ -187,6 +202,9 @@ class Bag:
         if self._reader is not None:
             self._reader.close()
             self._reader = None
+        if self._ros1 is not None:
+            self._ros1.close()
+            self._ros1 = None
 
     def __enter__(self):
         return self
@@ -264,7 +282,7 @@ def bag_info(path):
     with Bag(path) as bag:
         if bag.damage:
             raise ValueError(f"bag {bag.path}: damaged ({bag.damage}); `egomocap bag play` plays what precedes the damage")
-        reader = bag._reader
+        reader = bag._reader or bag._ros1.reader  # both give the counts and times alike
         count = reader.message_count
         return BagInfo(bag.path, bag.storage, bag.topics, count, reader.start_time if count else 0,
                        reader.end_time - 1 if count else 0, bag.made_by)
@@ -520,14 +538,25 @@ def _checked_topic(name, what):
 
 
 def parse_remaps(items):
-    """["FROM:=TO", ...] -> {FROM: TO}."""
+    """["FROM:=TO", ...] -> {FROM: TO}. FROM is a bag's topic as the bag names it (a ROS 1 bag's
+    may lack the leading slash, or be no valid ROS 2 name at all, e.g. "ORB-SLAM"); TO must be a
+    valid ROS 2 topic name."""
     remaps = {}
     for item in items:
         source, separator, target = item.partition(":=")
         if not (separator and source and target):
             raise ValueError(f"--remap {item!r}: expected FROM:=TO")
-        remaps[_checked_topic(source, "--remap")] = _checked_topic(target, "--remap")
+        remaps[source] = _checked_topic(target, "--remap")
     return remaps
+
+
+def bag_topic(bag, name):
+    """The topic of ``bag`` that ``name`` means: as given, else with or without its leading slash
+    (ROS 1 names may lack it); None if the bag has neither."""
+    for candidate in (name, name[1:] if name.startswith("/") else "/" + name):
+        if candidate in bag.topics:
+            return candidate
+    return None
 
 
 def _play_depth(msgtype):
@@ -579,25 +608,31 @@ def play_bag(path, rate=1.0, remap=None, topics=None, wait_for_subscribers=0.0, 
         raise ValueError(f"--min-subscribers must be at least 1 (got {min_subscribers})")
     remap, stop = remap or {}, stop or threading.Event()
     with Bag(path) as bag:
-        chosen = list(bag.topics) if topics is None else [_checked_topic(t, "--topics") for t in topics]
+        chosen = list(bag.topics) if topics is None else [bag_topic(bag, t) or t for t in topics]
         unknown = [t for t in chosen if t not in bag.topics]
         if unknown:
             raise ValueError(f"bag {bag.path}: no topic {', '.join(unknown)} (has {', '.join(sorted(bag.topics))})")
-        classes = {}
+        renamed = {}
+        for source, target in remap.items():
+            if bag_topic(bag, source) is None:
+                warn(f"bag play: warning: --remap {source}: the bag has no such topic")
+            else:
+                renamed[bag_topic(bag, source)] = target
+        classes, targets = {}, {}
         for topic in chosen:
             try:
                 classes[topic] = message_class(bag.topics[topic].msgtype)
+                targets[topic] = renamed.get(topic) or _checked_topic(topic, "topic")
             except ValueError as err:
-                warn(f"bag play: warning: skipping {topic}: {err}")
+                classes.pop(topic, None)
+                hint = "" if topic in renamed or "topic name" not in str(err) else \
+                    f"; publish it under another with --remap {topic}:=/NAME"
+                warn(f"bag play: warning: skipping {topic}: {err}{hint}")
         if not classes:
-            raise ValueError(f"bag {bag.path}: nothing to play (no topic with an installed message type)")
-        for source in remap:
-            if source not in bag.topics:
-                warn(f"bag play: warning: --remap {source}: the bag has no such topic")
+            raise ValueError(f"bag {bag.path}: nothing to play (every topic was skipped: see the warnings)")
         if bag.damage:
             warn(f"bag play: warning: {bag.path} is damaged ({bag.damage}); playing what precedes the damage")
         with _ros_node("egomocap_bag_play") as node:
-            targets = {topic: remap.get(topic, topic) for topic in classes}
             publishers = {topic: node.create_publisher(cls, targets[topic], qos(_play_depth(bag.topics[topic].msgtype)))
                           for topic, cls in classes.items()}
             deadline = time.monotonic() + wait_for_subscribers
@@ -815,6 +850,81 @@ def record_bag(out, topics, storage="sqlite3", duration=None, idle_stop=None, st
 
 # --------------------------------------------------------------------------------- commands
 
+@dataclass
+class ConvertReport:
+    counts: dict     # topic -> messages written
+    skipped: dict    # topic -> why it was not written
+    seconds: float
+
+    def lines(self, source, out):
+        total = sum(self.counts.values())
+        rate = f", {total / self.seconds:,.0f} messages/s" if self.seconds > 0 else ""
+        lines = [f"bag convert: {source} -> {out}: {total} messages in {self.seconds:.2f} s{rate}"]
+        lines += [f"  {topic}: {count}" for topic, count in self.counts.items()]
+        lines += [f"  {topic}: skipped ({why})" for topic, why in self.skipped.items()]
+        return lines
+
+
+def _rosbag2_typestore(reader):
+    """Jazzy's message types plus those a rosbag2's connections define in .msg form (a bag of
+    `bag convert` or of rosbag2 keeps its types' definitions)."""
+    from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    store = get_typestore(Stores.EMPTY)
+    store.register(_typestore().fielddefs)
+    for connection in reader.connections:
+        definition = connection.msgdef
+        if connection.msgtype in store.fielddefs or definition is None or not definition.data \
+                or definition.format != MessageDefinitionFormat.MSG:
+            continue
+        types = get_types_from_msg(definition.data, connection.msgtype)
+        store.register({name: fields for name, fields in types.items() if name not in store.fielddefs})
+    return store
+
+
+def convert_bag(source, out, storage="sqlite3", warn=print):
+    """Write the bag ``source`` (a ROS 1 .bag, or any rosbag2 :class:`Bag` reads) to a new rosbag2
+    ``out``, which must not exist: each message with its log time, in order, under its ROS 2 type
+    (the CDR bytes of a rosbag2 unchanged). A rosbag2's topic of a type that neither Jazzy nor the
+    bag defines is skipped with a warning. Written under a temporary name and renamed when
+    complete, so a failed conversion leaves nothing. Returns a :class:`ConvertReport`."""
+    out = Path(out)
+    if out.exists() or out.is_symlink():
+        raise ValueError(f"OUT {out}: exists already (bag convert does not overwrite)")
+    if storage not in STORAGES:
+        raise ValueError(f"--storage must be one of {', '.join(STORAGES)} (got {storage!r})")
+    began = time.perf_counter()
+    with Bag(source) as bag:
+        if bag.damage:
+            raise ValueError(f"bag {bag.path}: damaged ({bag.damage}); nothing converted")
+        typestore = bag._ros1.typestore if bag._ros1 is not None else _rosbag2_typestore(bag._reader)
+        wanted, skipped = [], {}
+        for name, topic in bag.topics.items():
+            if topic.msgtype in typestore.fielddefs:
+                wanted.append(name)
+            else:
+                skipped[name] = f"no definition of {topic.msgtype} here"
+                warn(f"bag convert: warning: skipping {name}: {skipped[name]}")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+        try:
+            with Writer(staging / out.name, version=BAG_VERSION, storage_plugin=STORAGES[storage]) as writer:
+                connections = {name: writer.add_connection(name, bag.topics[name].msgtype, typestore=typestore)
+                               for name in wanted}
+                counts = dict.fromkeys(wanted, 0)
+                try:
+                    for name, log_time, data in bag.messages(wanted):
+                        writer.write(connections[name], log_time, data)
+                        counts[name] += 1
+                except BagReadError as err:
+                    raise ValueError(f"{err}; nothing written to {out}") from None
+            (staging / out.name).rename(out)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+    return ConvertReport(counts, skipped, time.perf_counter() - began)
+
+
 def add_bag_commands(commands):
     from egomocap.estimator_data import RENDERERS
     from egomocap.paths import default_calibration
@@ -840,10 +950,11 @@ def add_bag_commands(commands):
     make.set_defaults(run=_run_make)
 
     play = actions.add_parser("play", help="publish a bag's messages at their recorded timing")
-    play.add_argument("bag", help="rosbag2 directory, or a bare .mcap / .db3 file")
+    play.add_argument("bag", help="rosbag2 directory, a bare .mcap / .db3 file, or a ROS 1 .bag file")
     play.add_argument("--rate", type=float, default=1.0, help="speed factor (2: twice as fast)")
     play.add_argument("--remap", nargs="+", action="extend", default=[], metavar="FROM:=TO",
-                      help="publish topic FROM on TO")
+                      help="publish topic FROM on TO (FROM as the bag names it: a ROS 1 name without its "
+                           "leading slash, or one ROS 2 does not allow, such as ORB-SLAM)")
     play.add_argument("--topics", nargs="+", action="extend", metavar="TOPIC", help="only these topics of the bag")
     play.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="SECONDS",
                       help="before the first message, wait up to this long for a subscriber on every topic")
@@ -862,8 +973,14 @@ def add_bag_commands(commands):
     record.add_argument("topics", nargs="+", metavar="TOPIC")
     record.set_defaults(run=_run_record)
 
+    convert = actions.add_parser("convert", help="a ROS 1 bag (or a rosbag2) -> a rosbag2, stamps and order kept")
+    convert.add_argument("source", metavar="IN", help="ROS 1 .bag file, rosbag2 directory, or a bare .mcap / .db3 file")
+    convert.add_argument("out", metavar="OUT", help="the rosbag2 to write (must not exist)")
+    convert.add_argument("--storage", choices=tuple(STORAGES), default="sqlite3")
+    convert.set_defaults(run=_run_convert)
+
     info = actions.add_parser("info", help="a bag's topics, counts, duration and what bag make put in it")
-    info.add_argument("bag")
+    info.add_argument("bag", help="rosbag2 directory, a bare .mcap / .db3 file, or a ROS 1 .bag file")
     info.add_argument("--json", action="store_true")
     info.set_defaults(run=_run_info)
 
@@ -897,6 +1014,10 @@ def _run_record(args):
     with stop_on_signals() as stop:
         report = record_bag(args.out, args.topics, args.storage, args.duration, args.idle_stop, stop, warn=_warn)
     print("\n".join(report.lines(args.out)))
+
+
+def _run_convert(args):
+    print("\n".join(convert_bag(args.source, args.out, args.storage, warn=_warn).lines(args.source, args.out)))
 
 
 def _run_info(args):

@@ -286,7 +286,7 @@ def test_a_bag_of_types_not_installed_is_skipped_with_warnings():
     lines = result.stderr.strip().splitlines()
     assert {line.split(":")[1].strip() for line in lines[:-1]} == {"warning"}
     assert sum("skipping /tf" in line for line in lines) == 2  # /tf and /tf_static
-    assert lines[-1] == f"egomocap bag: error: bag {TF_EXAMPLE}: nothing to play (no topic with an installed message type)"
+    assert lines[-1] == f"egomocap bag: error: bag {TF_EXAMPLE}: nothing to play (every topic was skipped: see the warnings)"
 
 
 @pytest.mark.parametrize("name, suffix", [("png", ".db3"), ("raw", ".mcap")])
