@@ -28,6 +28,7 @@ files), a bare .mcap or .db3 file, or a ROS 1 .bag file (read as rosbag2, :mod:`
 import functools
 import importlib
 import json
+import math
 import os
 import queue
 import shutil
@@ -559,14 +560,17 @@ def bag_topic(bag, name):
     return None
 
 
-def _play_depth(msgtype):
+def _play_depth(msgtype, messages_per_s):
     """History of each play publisher: a reliable writer drops what a slow reader has not taken
-    once its history is full, so images get a second of frames, not the camera's short queue."""
+    once its history is full, so images get a second of frames, not the camera's short queue, and
+    every topic at least a second of its messages as played (a 30 Hz topic at --rate 100: 3000)."""
     from ego_msgs_py import topics
 
     if msgtype in IMAGE_TYPES:
-        return PLAY_IMAGE_DEPTH
-    return topics.ODOMETRY_DEPTH if msgtype == "nav_msgs/msg/Odometry" else topics.POSE_DEPTH
+        base = PLAY_IMAGE_DEPTH
+    else:
+        base = topics.ODOMETRY_DEPTH if msgtype == "nav_msgs/msg/Odometry" else topics.POSE_DEPTH
+    return max(base, math.ceil(messages_per_s))
 
 
 @dataclass
@@ -633,7 +637,10 @@ def play_bag(path, rate=1.0, remap=None, topics=None, wait_for_subscribers=0.0, 
         if bag.damage:
             warn(f"bag play: warning: {bag.path} is damaged ({bag.damage}); playing what precedes the damage")
         with _ros_node("egomocap_bag_play") as node:
-            publishers = {topic: node.create_publisher(cls, targets[topic], qos(_play_depth(bag.topics[topic].msgtype)))
+            reader = bag._reader or (bag._ros1.reader if bag._ros1 is not None else None)
+            span_s = (reader.end_time - reader.start_time) / 1e9 if reader is not None and reader.message_count else 0.0
+            publishers = {topic: node.create_publisher(cls, targets[topic], qos(_play_depth(
+                bag.topics[topic].msgtype, bag.topics[topic].count / span_s * rate if span_s > 0 else 0.0)))
                           for topic, cls in classes.items()}
             deadline = time.monotonic() + wait_for_subscribers
             while (not stop.is_set() and time.monotonic() < deadline
