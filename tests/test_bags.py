@@ -8,12 +8,10 @@ exits 1; bad input is one line and exit 2."""
 import shutil
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
-import rclpy
 from nav_msgs.msg import Odometry
 
 from ego_msgs_py import convert, topics
@@ -24,6 +22,7 @@ from egomocap.evaluate import cached_estimator, prepare_clip
 from egomocap.slam_sim import SlamNoise, simulate_slam
 
 from data_files import CALIBRATIONS, FULL_DATA, WALK, needs_full_data
+from ros_peer import TopicListener
 
 CLIP = WALK
 CALIBRATION = CALIBRATIONS["mo2cap2"]
@@ -228,46 +227,17 @@ def test_play_into_record_keeps_every_message_byte_for_byte(bags, processes, tmp
         assert f"  {topic}: {made.topics[topic].count} ({made.topics[topic].msgtype})" in lines
 
 
-class OdometryListener:
-    """An in-test node collecting nav_msgs/Odometry on one topic."""
-
-    def __init__(self, topic):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("odometry_listener", context=self.context)
-        self.received = []
-        # 97 s of odometry replayed at 10x is 270 messages a second: a queue that never fills.
-        self.node.create_subscription(Odometry, topic, self.received.append, topics.qos(5000))
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.done = threading.Event()
-        self.thread = threading.Thread(target=self._spin)
-        self.thread.start()
-
-    def _spin(self):
-        while not self.done.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def close(self):
-        self.done.set()
-        self.thread.join()
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-
-
 @needs_full_data
 def test_foreign_mcap_odometry_plays_remapped_into_the_graph(processes):
-    listener = OdometryListener(topics.CAMERA_ODOM)
+    # 97 s of odometry replayed at 10x is 270 messages a second: a queue that never fills.
+    listener = TopicListener(Odometry, topics.CAMERA_ODOM)
     try:
         play = processes.start(egomocap("bag", "play", TURTLEBOT, "--topics", "/odom", "/tf", "--remap",
                                         f"/odom:={topics.CAMERA_ODOM}", "--rate", 10, "--wait-for-subscribers", 30),
                                name="play")
         assert play.wait(90) == 0, processes.output(play)
         expected = [m for _, m in read_messages(TURTLEBOT, "/odom")]
-        deadline = time.monotonic() + 10
-        while len(listener.received) < len(expected) and time.monotonic() < deadline:
-            time.sleep(0.05)
+        listener.wait_for(len(expected), 10)
     finally:
         listener.close()
     output = processes.output(play)

@@ -7,19 +7,18 @@ the same values, in the same order and at the same times; damaged ones are refus
 import json
 import subprocess
 import sys
-import threading
-import time
 
 import numpy as np
 import pytest
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 from ego_msgs_py import topics
-from egomocap.bags import Bag, read_messages
+from egomocap.bags import Bag, message_class, read_messages
+
+from ros_peer import TopicListener
 
 T0_S = 1_650_000_000
 THING = "my_pkg/msg/Thing"  # a ROS 1 package with no ROS 2 counterpart here
@@ -135,43 +134,6 @@ def test_info_lists_each_topic_with_its_type_and_count(ros1_bag):
     assert "  ORB-SLAM: 300 (geometry_msgs/msg/PoseStamped)" in text and f"  /thing: 10 ({THING})" in text
 
 
-class PoseListener:
-    """An in-test node collecting geometry_msgs/PoseStamped on one topic (and subscribed to
-    ``others``, {topic: type}, so that a play that waits for subscribers finds them)."""
-
-    def __init__(self, topic, others=None):
-        from egomocap.bags import message_class
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("pose_listener", context=self.context)
-        self.received = []
-        self.node.create_subscription(PoseStamped, topic, self.received.append, topics.qos(5000))
-        for name, msgtype in (others or {}).items():
-            self.node.create_subscription(message_class(msgtype), name, lambda msg: None, topics.qos(5000))
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.done = threading.Event()
-        self.thread = threading.Thread(target=self._spin)
-        self.thread.start()
-
-    def _spin(self):
-        while not self.done.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def wait_for(self, count, timeout_s):
-        deadline = time.monotonic() + timeout_s
-        while len(self.received) < count and time.monotonic() < deadline:
-            time.sleep(0.05)
-
-    def close(self):
-        self.done.set()
-        self.thread.join()
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-
-
 def stamps_ns(msgs):
     return [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs]
 
@@ -182,8 +144,9 @@ def test_a_ros1_topic_plays_remapped_into_the_optimisers_pose_input(ros1_bag, pr
     playing every topic, the one with no ROS 2 type is skipped with one warning."""
     path, messages = ros1_bag
     expected = [msg for topic, _, msg in messages if topic == "ORB-SLAM"]
-    others = {} if selection else {name: t for name, (t, _, _) in TOPICS.items() if name not in ("ORB-SLAM", "/thing")}
-    listener = PoseListener(topics.CAMERA_POSE, others)
+    others = {} if selection else {name: message_class(t) for name, (t, _, _) in TOPICS.items()
+                                   if name not in ("ORB-SLAM", "/thing")}
+    listener = TopicListener(PoseStamped, topics.CAMERA_POSE, others=others)
     try:
         play = processes.start(egomocap("bag", "play", path, *selection, "--remap", f"ORB-SLAM:={topics.CAMERA_POSE}",
                                         "--rate", 100, "--wait-for-subscribers", 30), name="play")
