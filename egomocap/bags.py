@@ -148,6 +148,12 @@ class Bag:
         storages = getattr(self._reader.storage, "storages", None)  # a directory's; a bare file is its own
         return [s.path for s in storages] if storages is not None else [self.path]
 
+    @property
+    def index(self):
+        """The open reader's index (``message_count``, ``start_time``, ``end_time``: rosbags' rosbag2
+        and ROS 1 readers give them alike); None for a damaged bag read by scanning."""
+        return self._reader or (self._ros1.reader if self._ros1 is not None else None)
+
     def _open_scans(self, err):
         self.damage = str(err)
         files = [self.path]
@@ -283,7 +289,7 @@ def bag_info(path):
     with Bag(path) as bag:
         if bag.damage:
             raise ValueError(f"bag {bag.path}: damaged ({bag.damage}); `egomocap bag play` plays what precedes the damage")
-        reader = bag._reader or bag._ros1.reader  # both give the counts and times alike
+        reader = bag.index
         count = reader.message_count
         return BagInfo(bag.path, bag.storage, bag.topics, count, reader.start_time if count else 0,
                        reader.end_time - 1 if count else 0, bag.made_by)
@@ -637,7 +643,7 @@ def play_bag(path, rate=1.0, remap=None, topics=None, wait_for_subscribers=0.0, 
         if bag.damage:
             warn(f"bag play: warning: {bag.path} is damaged ({bag.damage}); playing what precedes the damage")
         with _ros_node("egomocap_bag_play") as node:
-            reader = bag._reader or (bag._ros1.reader if bag._ros1 is not None else None)
+            reader = bag.index
             span_s = (reader.end_time - reader.start_time) / 1e9 if reader is not None and reader.message_count else 0.0
             publishers = {topic: node.create_publisher(cls, targets[topic], qos(_play_depth(
                 bag.topics[topic].msgtype, bag.topics[topic].count / span_s * rate if span_s > 0 else 0.0)))

@@ -20,6 +20,7 @@ latency figures and the integration test.
 """
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -56,8 +57,6 @@ class LiveRun:
 
 def process_cpu_s(pid):
     """CPU seconds (user + system) a process has used so far (Linux /proc/PID/stat)."""
-    import os
-
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()  # after the command's name
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
