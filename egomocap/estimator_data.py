@@ -20,6 +20,7 @@ sees hundreds of bodies and rooms rather than one per clip, while the motion wit
 as smooth as the mocap.
 """
 
+import functools
 import hashlib
 import json
 import os
@@ -84,31 +85,71 @@ def _capsule_frames(renderer, sequence, chunk_name, start, stop, seed):
                               appearance=appearance, shape=shape), sequence["local"][index]
 
 
-def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed):
-    """(frame, camera-frame label joints) of a chunk drawn as one anny body in one look."""
+@functools.lru_cache(maxsize=None)
+def _world_joints(path):
+    """A sequence file's joints in the world frame (T, 15, 3)."""
+    from ego_msgs_py.transforms import apply_transform
+
+    sequence = load_sequence(path)
+    return apply_transform(sequence["cam_to_world"], sequence["local"])
+
+
+def _donor_chunks(paths):
+    """The ``donors`` callable of :func:`~egomocap.render.pose_mix.compose_chunk`: T world-frame
+    frames from a random place of a random one of ``paths`` (a short clip's last frame repeated)."""
+    def draw(count, rng):
+        joints = _world_joints(paths[rng.integers(len(paths))])
+        start = rng.integers(max(1, len(joints) - count + 1))
+        return joints[np.minimum(np.arange(start, start + count), len(joints) - 1)]
+    return draw
+
+
+def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0, donor_paths=()):
+    """(frame, camera-frame label joints) of a chunk drawn as one anny body in one look; with
+    probability ``pose_mix`` its pose is composed with limbs of ``donor_paths``' sequences
+    (:mod:`egomocap.render.pose_mix`)."""
     from ego_msgs_py.transforms import apply_transform, invert_transform
     from egomocap.render.anny_body import AnnyBody, BodyShape
     from egomocap.render.cli import name_seed
     from egomocap.render.looks import MeshLook
+    from egomocap.render.pose_mix import compose_chunk
 
     cam_to_world = sequence["cam_to_world"][start:stop]
     rng = np.random.default_rng([seed, name_seed(chunk_name)])
     body = AnnyBody(BodyShape.sample(rng))
     look = MeshLook.sample(rng, body, cam_to_world[:, :3, 3])
     world_joints = apply_transform(cam_to_world, sequence["local"][start:stop])
-    posed = body.pose(world_joints, cam_to_world @ invert_transform(sequence["camera_from_head"]))
+    world_from_head = cam_to_world @ invert_transform(sequence["camera_from_head"])
+    # Its own generator, so that pose_mix=0 draws the same bodies and looks as before it existed.
+    mix_rng = np.random.default_rng([seed, name_seed(chunk_name), 1])
+    if pose_mix and mix_rng.random() < pose_mix:
+        world_joints, world_from_head, _ = compose_chunk(mix_rng, world_joints, world_from_head,
+                                                         _donor_chunks(donor_paths))
+    posed = body.pose(world_joints, world_from_head)
     for offset, index in enumerate(range(start, stop)):
         frame = renderer.render(body, posed.vertices[offset], posed.joints[offset], posed.world_from_camera[offset],
                                 look, frame_rng(seed, chunk_name, index), 256)
         yield frame, frame.local_joints
 
 
+def _one_thread():
+    """Render processes: torch (the body model) on one thread each, as many processes as cores.
+    Also what keeps a forked worker from hanging: its parent may have run torch's OpenMP threads
+    (a training that loaded a model first, a test session), which a child cannot use."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def _render_chunk(task):
     """Worker: one chunk of one clip in one look -> (images, labels)."""
-    kind, calibration, path, clip_index, name, start, stop, seed = task
+    kind, calibration, path, clip_index, name, start, stop, seed, pose_mix, donor_paths = task
     renderer = _renderer(kind, calibration)
-    frames = (_mesh_frames if kind == "mesh" else _capsule_frames)(
-        renderer, load_sequence(path), f"{name}/{start}", start, stop, seed)
+    if kind == "mesh":
+        frames = _mesh_frames(renderer, load_sequence(path), f"{name}/{start}", start, stop, seed, pose_mix,
+                              donor_paths)
+    else:
+        frames = _capsule_frames(renderer, load_sequence(path), f"{name}/{start}", start, stop, seed)
     images, labels = [], {key: [] for key in LABEL_KEYS}
     for index, (frame, local) in zip(range(start, stop), frames):
         images.append(frame.image)
@@ -122,14 +163,14 @@ def _render_chunk(task):
     return np.stack(images), {key: np.asarray(value) for key, value in labels.items()}
 
 
-def _chunk_tasks(kind, calibration, clips, looks, chunk, seed):
-    tasks = []
+def _chunk_tasks(kind, calibration, clips, looks, chunk, seed, pose_mix=0.0):
+    tasks, paths = [], tuple(str(path) for _, path in clips)
     for look in range(looks):
         for clip_index, (name, path) in enumerate(clips):
             with np.load(path) as data:
                 frames = len(data["local"])
             tasks += [(kind, str(calibration), str(path), clip_index, name, start, min(start + chunk, frames),
-                       seed * 1000 + look) for start in range(0, frames, chunk)]
+                       seed * 1000 + look, pose_mix, paths) for start in range(0, frames, chunk)]
     return tasks
 
 
@@ -153,10 +194,15 @@ class RenderCache:
 
 
 def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, seed=0, jobs=2, progress=print,
-                renderer="capsules"):
-    """Render (or reuse) the cache of ``split`` with ``renderer`` (RENDERERS); returns the :class:`RenderCache`."""
+                renderer="capsules", pose_mix=0.0):
+    """Render (or reuse) the cache of ``split`` with ``renderer`` (RENDERERS); returns the :class:`RenderCache`.
+    ``pose_mix``: the share of chunks whose poses are composed from the split's other clips (mesh only)."""
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, got {renderer!r}")
+    if not 0.0 <= pose_mix <= 1.0:
+        raise ValueError(f"pose_mix must be a share between 0 and 1, got {pose_mix}")
+    if pose_mix and renderer != "mesh":
+        raise ValueError("pose_mix composes anny poses: it needs renderer 'mesh'")
     manifest, clips = split_clips(dataset_dir, split)
     cache_dir = Path(cache_dir)
     record = {"version": CACHE_VERSION, "renderer": renderer, "split": split, "looks": looks, "chunk": chunk,
@@ -164,6 +210,8 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
               "dataset_manifest_sha256": file_digest(Path(dataset_dir) / "manifest.json"),
               "calibration": Path(calibration).name, "calibration_sha256": file_digest(calibration),
               "clips": [name for name, _ in clips]}
+    if pose_mix:  # only then: caches made before pose mixing existed stay valid
+        record["pose_mix"] = pose_mix
     record_path = cache_dir / f"{split}_cache.json"
     if record_path.is_file():
         try:
@@ -174,14 +222,14 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
             progress(f"{split}: reusing {done['frames']} cached renders in {cache_dir}")
             return RenderCache.load(cache_dir, split)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed)
+    tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix)
     total = sum(task[6] - task[5] for task in tasks)
     # Written beside and renamed when complete, so that a reader of the old cache keeps its file.
     partial = cache_dir / f"{split}_images.partial.npy"
     images = np.lib.format.open_memmap(partial, mode="w+", dtype=np.uint8, shape=(total, 256, 256, 3))
     labels = {key: [] for key in LABEL_KEYS}
     start_time, written = time.perf_counter(), 0
-    pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_one_thread) if jobs > 1 else None
     try:
         results = pool.map(_render_chunk, tasks, chunksize=4) if pool else map(_render_chunk, tasks)
         for count, (chunk_images, chunk_labels) in enumerate(results, 1):

@@ -47,7 +47,8 @@ from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
 from ego_pose_estimator.estimator import PoseEstimator
-from ego_pose_estimator.network import NORM_MEAN, NORM_STD, EgoPoseNet, parameter_count, save_model
+from ego_pose_estimator.network import (NORM_MEAN, NORM_STD, EgoPoseNet, check_config, load_model, parameter_count,
+                                        save_model)
 from egomocap.estimator_data import RENDERERS, build_cache, file_digest
 from egomocap.metrics import align
 from egomocap.render.renderer import HEATMAP_SIGMA_CELLS
@@ -280,17 +281,27 @@ def _progress_line(step, steps, losses, rate, started):
 def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32, lr=2e-3, weight_decay=1e-4,
                     warmup=300, distance_weight=20.0, looks=2, max_roll_deg=12.0, max_zoom=0.08, val_every=1000,
                     val_stride=2, checkpoint_every=500, seed=0, threads=2, jobs=2, resume=False, config=None,
-                    renderer="capsules", precision="auto", partial_crops=0.1, checkpoint=None, log=print):
+                    renderer="capsules", precision="auto", partial_crops=0.1, checkpoint=None, pose_mix=0.0,
+                    init_from=None, log=print):
     """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``).
-    ``checkpoint``: the resumable state's file (default ``cache_dir/estimator_checkpoint.pt``)."""
+    ``checkpoint``: the resumable state's file (default ``cache_dir/estimator_checkpoint.pt``).
+    ``pose_mix``: share of the train chunks rendered with composed poses (:mod:`egomocap.render.pose_mix`).
+    ``init_from``: a model file of an earlier run to start from (a fine-tuning: its network config
+    is used, and its CPU time counts in the total)."""
     bfloat16 = _use_bfloat16(precision)
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     out, cache_dir = Path(out), Path(cache_dir)
     camera = FisheyeCamera.from_file(calibration)
+    initial = None
+    if init_from:
+        initial = load_model(init_from)
+        if config is not None and check_config(config) != initial.config:
+            raise ValueError(f"--config differs from the network of {init_from}, which a fine-tuning keeps")
+        config = initial.config
     train = build_cache(dataset, calibration, cache_dir, "train", looks=looks, seed=seed, jobs=jobs, progress=log,
-                        renderer=renderer)
+                        renderer=renderer, pose_mix=pose_mix)
     val = build_cache(dataset, calibration, cache_dir, "val", looks=1, seed=seed, jobs=jobs, progress=log,
                       renderer=renderer)
     log("loading the train renders into memory")
@@ -298,7 +309,10 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
     val_indices = np.arange(0, len(val), val_stride)
     augment = Augmenter(camera, max_roll_deg, max_zoom, noise_seed=seed, partial_crops=partial_crops)
 
-    model = EgoPoseNet(config).to(memory_format=torch.channels_last)
+    model = EgoPoseNet(config)
+    if initial is not None:
+        model.load_state_dict(initial.state_dict())
+    model = model.to(memory_format=torch.channels_last)
     decay = [p for n, p in model.named_parameters() if p.ndim > 1]
     no_decay = [p for n, p in model.named_parameters() if p.ndim <= 1]
     optimiser = torch.optim.AdamW([{"params": decay, "weight_decay": weight_decay},
@@ -310,6 +324,15 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
     run = {"config": {k: list(v) if isinstance(v, tuple) else v for k, v in model.config.items()},
            "batch": batch, "renderer": renderer, "looks": looks, "seed": seed,
            "dataset": dataset_identity(dataset)}
+    if pose_mix:  # only then, so that checkpoints of runs before these options resume
+        run["pose_mix"] = pose_mix
+    init_record = None
+    if initial is not None:
+        earlier = initial.metadata.get("training", {})
+        init_record = {"file": Path(init_from).name, "sha256": file_digest(init_from),
+                       "steps": earlier.get("steps"), "cpu_seconds": earlier.get("cpu_seconds_total",
+                                                                                 earlier.get("cpu_seconds"))}
+        run["init_from"] = init_record["sha256"]
     if resume and checkpoint_path.is_file():
         state = torch.load(checkpoint_path, weights_only=True)
         earlier = state.get("run", {})
@@ -391,9 +414,13 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         },
         "training": {"steps": steps, "batch": batch, "lr": lr, "weight_decay": weight_decay, "warmup": warmup,
                      "distance_weight": distance_weight, "max_roll_deg": max_roll_deg, "max_zoom": max_zoom,
-                     "seed": seed, "threads": threads, "partial_crops": partial_crops,
+                     "seed": seed, "threads": threads, "partial_crops": partial_crops, "pose_mix": pose_mix,
+                     "init_from": init_record,
                      "precision": "bfloat16 autocast, fp32 weights" if bfloat16 else "float32",
-                     "seconds": round(seconds, 1), "cpu_seconds": round(cpu_seconds, 1), "history": history},
+                     "seconds": round(seconds, 1), "cpu_seconds": round(cpu_seconds, 1),
+                     # this run's and the runs it started from: what the model cost in all
+                     "cpu_seconds_total": round(cpu_seconds + ((init_record or {}).get("cpu_seconds") or 0.0), 1),
+                     "history": history},
         "validation": figures,
         "git_commit": git_commit(),
         "torch": str(torch.__version__),
@@ -431,6 +458,10 @@ def add_train_estimator_command(commands):
     parser.add_argument("--partial-crops", type=float, default=0.1,
                         help="share of the training images cut by a straight edge through the circle (default 0.1)")
     parser.add_argument("--checkpoint", help="the resumable state's file (default: in --cache)")
+    parser.add_argument("--pose-mix", type=float, default=0.0,
+                        help="share of the training chunks whose poses are composed from limbs of other clips "
+                             "with the head turned (mesh renderer; default 0)")
+    parser.add_argument("--init-from", help="an estimator.pt of an earlier run to fine-tune (its network config)")
     parser.set_defaults(run=_run_train_estimator)
 
 
@@ -450,12 +481,15 @@ def _run_train_estimator(args):
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
     if not 0.0 <= args.partial_crops <= 1.0:
         raise ValueError("--partial-crops must be between 0 and 1")
+    if not 0.0 <= args.pose_mix <= 1.0:
+        raise ValueError("--pose-mix must be between 0 and 1")
     calibration = args.calibration or default_calibration()
     metadata = train_estimator(args.data, calibration, args.out, args.cache, steps=args.steps, batch=args.batch,
                                lr=args.lr, distance_weight=args.distance_weight, looks=args.looks,
                                val_every=args.val_every, seed=args.seed, threads=args.threads, jobs=args.jobs,
                                resume=args.resume, config=config, renderer=args.renderer,
-                               precision=args.precision, partial_crops=args.partial_crops, checkpoint=args.checkpoint)
+                               precision=args.precision, partial_crops=args.partial_crops, checkpoint=args.checkpoint,
+                               pose_mix=args.pose_mix, init_from=args.init_from)
     v = metadata["validation"]
     print(json.dumps({"out": str(Path(args.out) / "estimator.pt"), "file_bytes": metadata["file_bytes"],
                       "seconds": metadata["training"]["seconds"], "error_2d_px": round(v["error_2d_px"], 2),

@@ -15,7 +15,7 @@ from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_INDEX
 from egomocap.cli import main
 from egomocap.dataset import build_dataset
-from egomocap.estimator_data import build_cache
+from egomocap.estimator_data import RenderCache, build_cache
 from egomocap.train_estimator import Augmenter, validation_figures
 
 from data_files import CALIBRATIONS, REPO_MOCAP
@@ -214,6 +214,28 @@ def test_mesh_renders_train_and_label_the_drawn_body(tiny_dataset, tmp_path, cap
                  "--steps", "1", "--batch", "4", "--looks", "1", "--val-every", "1", "--threads", "1", "--jobs", "1",
                  "--renderer", "mesh", "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 0
     assert json.loads((out / "estimator.json").read_text())["data"]["renderer"] == "mesh"
+
+    # A fine-tuning of that model on composed poses: its config, its CPU time in the total; its
+    # render processes start after this process ran torch (forkserver: they must not hang).
+    plain = np.array(build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "cache", "train", jobs=1,
+                                 progress=logs.append, renderer="mesh").images)
+    tuned = tmp_path / "tuned"
+    assert main(["train-estimator", "--data", str(tiny_dataset), "--out", str(tuned), "--cache", str(tmp_path / "mix"),
+                 "--steps", "1", "--batch", "4", "--looks", "1", "--threads", "2", "--jobs", "2", "--renderer", "mesh",
+                 "--pose-mix", "1", "--init-from", str(out / "estimator.pt"),
+                 "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 0
+    base, meta = (json.loads((folder / "estimator.json").read_text()) for folder in (out, tuned))
+    assert meta["config"] == base["config"] and meta["training"]["pose_mix"] == 1.0
+    assert meta["training"]["init_from"]["cpu_seconds"] == base["training"]["cpu_seconds"]
+    assert meta["training"]["cpu_seconds_total"] == pytest.approx(
+        meta["training"]["cpu_seconds"] + base["training"]["cpu_seconds"], abs=0.2)
+    assert json.loads((tmp_path / "mix" / "train_cache.json").read_text())["pose_mix"] == 1.0
+    mixed = RenderCache.load(tmp_path / "mix", "train")
+    assert mixed.images.shape == plain.shape and not np.array_equal(mixed.images, plain)
+    assert "pose_mix" not in json.loads((tmp_path / "mix" / "val_cache.json").read_text())  # val: the mocap's own
+    assert main(["train-estimator", "--data", str(tiny_dataset), "--out", str(tuned), "--cache", str(tmp_path / "mix"),
+                 "--steps", "1", "--pose-mix", "0.5", "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 2
+    assert "pose_mix composes anny poses" in capsys.readouterr().err
 
 
 def test_bad_input_is_one_line(tmp_path, capsys):
