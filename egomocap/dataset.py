@@ -23,6 +23,7 @@ Files that ``rigs/sets.yaml`` excludes are left out and listed in the manifest w
 """
 
 import json
+import sys
 import zlib
 from dataclasses import asdict
 from pathlib import Path
@@ -115,9 +116,12 @@ def egocentric_clip(path, camera=HeadCamera(), rig=None, map_file=None):
 
 
 def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, noise=SlamNoise(),
-                  seed=0, rig=None, map_file=None, progress=print):
+                  seed=0, rig=None, map_file=None, progress=print, skip_unknown=False):
     """Convert every mocap file under ``mocap_paths`` but those ``rigs/sets.yaml`` excludes;
-    returns the manifest (also written)."""
+    returns the manifest (also written). ``skip_unknown``: a file that cannot be converted (a rig
+    neither a built-in nor the automatic map fits, a damaged file) is listed under ``skipped``
+    with the reason instead of stopping the batch."""
+    from egomocap.mocap.clip import MocapError
     from egomocap.mocap.load import find_mocap_files
     from egomocap.mocap.rigs import set_override
 
@@ -132,9 +136,16 @@ def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, n
     cam = FisheyeCamera.from_file(calibration) if calibration else None
     (out_dir / "slam").mkdir(parents=True, exist_ok=True)
 
-    clips = []
+    clips, skipped = [], []
     for path in (path for path in files if not reasons[path]):
-        clip, local, cam_to_world = egocentric_clip(path, camera, rig, map_file)
+        try:
+            clip, local, cam_to_world = egocentric_clip(path, camera, rig, map_file)
+        except MocapError as error:
+            if not skip_unknown:
+                raise
+            skipped.append({"source": str(path), "reason": str(error)})
+            progress(f"skipped {error}")
+            continue
         split = split_of(clip.subject)
         np.savez_compressed(
             out_dir / f"{clip.name}.npz", local=local.astype(np.float32), **{"global": clip.joints.astype(np.float32)},
@@ -168,6 +179,8 @@ def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, n
         "excluded": excluded,
         "clips": clips,
     }
+    if skip_unknown:
+        manifest["skipped"] = skipped
     (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return manifest
 
@@ -211,6 +224,7 @@ def summary_table(manifest):
     for key, totals in [*summary["splits"].items(), ("all", summary["all"])]:
         lines.append(f"| {key} | {totals['clips']} | {totals['frames']} | {totals['minutes']:.2f} |")
     lines += [f"excluded: {entry['source']}: {entry['reason']}" for entry in manifest["excluded"]]
+    lines += [f"skipped: {entry['reason']}" for entry in manifest.get("skipped", [])]
     return "\n".join(lines)
 
 
@@ -219,9 +233,14 @@ def add_dataset_command(commands):
     parser.add_argument("--mocap", nargs="+",
                         help="BVH / ASF+AMC / AMP npy files or folders (default: the full data set's "
                              f"{', '.join(DEFAULT_MOCAP)})")
-    parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--rig", help="built-in joint map to use instead of detecting it")
+    parser.add_argument("--out", help="output folder (with --print-map: where the map file goes, default .)")
+    parser.add_argument("--rig", help="built-in joint map to use instead of detecting it ('automatic': the map "
+                                      "from joint names and motion)")
     parser.add_argument("--joint-map", help="YAML or JSON joint map for a rig without a built-in one")
+    parser.add_argument("--print-map", metavar="FILE", help="show the joint map found for one mocap file (built-in "
+                                                             "or automatic) and write it as a map file to edit")
+    parser.add_argument("--skip-unknown", action="store_true",
+                        help="convert what can be converted; list the files skipped and why")
     parser.add_argument("--calibration", help="fisheye calibration: also report the joints inside the image circle")
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated SLAM")
     defaults = HeadCamera()
@@ -232,9 +251,31 @@ def add_dataset_command(commands):
     parser.set_defaults(run=_run_dataset)
 
 
+def print_map(path, out_dir=".", rig=None, map_file=None):
+    """The map :func:`~egomocap.mocap.load.find_joint_map` finds for one file as a map file's
+    text, written to ``out_dir/<file stem>_joint_map.yaml``; returns (text, written path)."""
+    from egomocap.mocap.automap import map_as_yaml
+    from egomocap.mocap.load import find_joint_map, read_motion
+
+    motion = read_motion(path)
+    joint_map, _, notes = find_joint_map(motion, path, rig, map_file)
+    text = map_as_yaml(joint_map, notes)
+    target = Path(out_dir) / f"{Path(path).stem}_joint_map.yaml"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(text)
+    return text, target
+
+
 def _run_dataset(args):
+    if args.print_map:
+        text, target = print_map(args.print_map, args.out or ".", args.rig, args.joint_map)
+        print(text, end="")
+        print(f"wrote {target}: edit it and pass it as --joint-map", file=sys.stderr)
+        return
+    if not args.out:
+        raise ValueError("--out is required (the output folder)")
     camera = HeadCamera(forward_m=args.camera_forward, up_m=args.camera_up, pitch_deg=args.camera_pitch)
     manifest = build_dataset(args.mocap or default_mocap(), args.out, camera=camera,
                              calibration=args.calibration, noise=SlamNoise(scale=args.slam_scale), seed=args.seed,
-                             rig=args.rig, map_file=args.joint_map)
+                             rig=args.rig, map_file=args.joint_map, skip_unknown=args.skip_unknown)
     print(summary_table(manifest))

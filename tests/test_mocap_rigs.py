@@ -132,12 +132,18 @@ def test_unknown_rig_lists_its_joints_and_the_unmapped_targets(tmp_path):
     message = str(error.value)
     assert message.startswith(f"{path}: unknown rig: no built-in joint map fits its 26 joints (pelvis, spine, chest, ")
     assert "rtoe, rtoe_end)" in message
-    assert message.endswith("pass a map file (--joint-map) mapping " + ", ".join(TARGETS))
+    assert "pass a map file (--joint-map) mapping " + ", ".join(TARGETS) + "; the automatic joint map found none: " \
+        "no joint found for R_shoulder (upperarm/arm/humerus/shldr/shoulder)" in message
+    assert len(message.splitlines()) == 1
 
 
 def test_unknown_rig_names_what_the_nearest_builtin_map_misses(tmp_path):
+    """Mixamo names but toes called "Toe" (which the automatic map would take) and the sides swapped
+    (which it refuses)."""
     names = {**MIXAMO_NAMES, "ltoe": "LeftToe", "rtoe": "RightToe"}
-    with pytest.raises(MocapError, match=r"mapping R_foot, L_foot \(the nearest built-in map, mixamo, places the rest\)$"):
+    names = {k: v.replace("Left", "@").replace("Right", "Left").replace("@", "Right") for k, v in names.items()}
+    with pytest.raises(MocapError, match=r"mapping R_foot, L_foot \(the nearest built-in map, mixamo, places the rest\); "
+                                         r"the automatic joint map found none: names and geometry disagree"):
         load_clip(humanoid_bvh(tmp_path / "x.bvh", names=names))
 
 
@@ -175,6 +181,23 @@ def test_json_map_with_offset_and_blend_entries(tmp_path):
     clip = load_clip(humanoid_bvh(tmp_path / "x.bvh"), map_file=map_file(tmp_path, "rig.json", joints))
     np.testing.assert_allclose(world(clip)["Neck"], [0, 0, 1.55], atol=1e-9)
     np.testing.assert_allclose(world(clip)["R_foot"], REST_WORLD["R_foot"], atol=1e-9)
+
+
+def test_an_offset_in_another_joints_frame(tmp_path):
+    """{joint, frame, offset}: the point of one joint plus an offset turned by another's rotation
+    (with the pelvis turned 90 degrees, the chest's up stays up, the offset along it too)."""
+    joints = {**TARGET_JOINTS, "Neck": {"joint": "lclav", "frame": "chest", "offset": [0.0, 0.1, 0.0]}}
+    clip = load_clip(humanoid_bvh(tmp_path / "x.bvh", frames=((90, 0),)), map_file=map_file(tmp_path, joints=joints))
+    np.testing.assert_allclose(world(clip)["Neck"][2], 1.55 + 0.1, atol=1e-9)
+    np.testing.assert_allclose(world(clip)["Neck"][:2], world(clip)["L_shoulder"][:2]
+                               - 0.15 * (world(clip)["L_shoulder"][:2] - world(clip)["R_shoulder"][:2]) / 0.36,
+                               atol=1e-9)
+    joints["Neck"]["frame"] = "nosuch"
+    with pytest.raises(MocapError, match=r"names joint\(s\) the rig lacks: nosuch \(for Neck\)"):
+        load_clip(humanoid_bvh(tmp_path / "x.bvh"), map_file=map_file(tmp_path, joints=joints))
+    joints["Neck"]["frame"] = 3
+    with pytest.raises(MocapError, match=r"joints.Neck: frame must name a joint, got 3"):
+        load_clip(humanoid_bvh(tmp_path / "x.bvh"), map_file=map_file(tmp_path, joints=joints))
 
 
 def test_map_naming_a_joint_the_rig_lacks(tmp_path):

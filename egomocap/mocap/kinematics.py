@@ -19,6 +19,13 @@ import numpy as np
 
 from ego_msgs_py.transforms import axis_rotation, quaternion_to_matrix, slerp
 
+from .clip import MocapError
+
+TYPICAL_HEAD_TO_ANKLE_M = 1.5   # measured chains: CMU subjects 01, 02 1.51 m; cgspeed 1.57; CC 1.71
+# Metres per file unit that unit detection chooses from; "acclaim" is CMU's ASF length unit
+# (1/0.45 inch), which BVH conversions keeping the ASF lengths carry.
+UNITS_M = {"m": 1.0, "cm": 0.01, "inch": 0.0254, "mm": 0.001, "acclaim": 0.0254 / 0.45}
+
 
 def euler_matrix(angles, axes):
     """Angles (..., n) in radians about ``axes`` (n letters of xyz) -> R_axes[0] @ ... @ R_axes[n-1]."""
@@ -109,3 +116,25 @@ def forward_kinematics(parents, local_rotations, local_translations):
                 "tab,tb->ta", global_rotations[:, parent], local_translations[:, j])
     return global_rotations, positions
 
+
+
+def chain_length(motion, a, b):
+    """Sum of OFFSET lengths on the tree path between joints a and b (file units)."""
+    def ancestors(j):
+        chain = []
+        while j >= 0:
+            chain.append(j)
+            j = motion.parents[j]
+        return chain
+    up_a, up_b = ancestors(a), ancestors(b)
+    common = set(up_a) & set(up_b)
+    path = [j for j in up_a if j not in common] + [j for j in up_b if j not in common]
+    return float(np.linalg.norm(motion.offsets[path], axis=1).sum())
+
+
+def unit_for_chain(chain, path):
+    """Metres per file unit: the candidate making a head-ankle chain of ``chain`` file units
+    closest to a person's (log scale)."""
+    if chain <= 0:
+        raise MocapError(f"{path}: cannot tell the unit: head and ankles coincide; set unit_m in a map file")
+    return min(UNITS_M.values(), key=lambda unit: abs(np.log(chain * unit / TYPICAL_HEAD_TO_ANKLE_M)))

@@ -8,10 +8,10 @@ forward kinematics; scale to metres and turn into the world convention (z up, ri
 REP-103); place the 15 joints and the head.
 
 Units and up axis, when neither the format nor the map fixes them (BVH):
-- Unit: the one of 1 m, 1 cm, 1 inch, 1 mm that makes the figure's size closest to a person's.
+- Unit: the one of 1 m, 1 cm, 1 inch, 1 mm and the Acclaim unit (1/0.45 inch) that makes the figure's size closest to a person's.
   The size is the length of the bone chain from the head joint down to the ankles (sum of OFFSET
   lengths, so any pose works: some rigs' all-zero pose is not upright), compared with
-  :data:`TYPICAL_HEAD_TO_ANKLE_M` (that chain of a 1.7 m adult) on a log scale.
+  :data:`~egomocap.mocap.kinematics.TYPICAL_HEAD_TO_ANKLE_M` (that chain of a 1.7 m adult) on a log scale.
 - Up: the file axis along which head minus ankles is largest (median over frames). Y up becomes
   z up by (x, y, z) -> (x, -z, y), a +90 degree rotation about x.
 
@@ -30,14 +30,14 @@ import numpy as np
 from ego_msgs_py.transforms import heading_frame
 
 from .amp import is_amp_motion, read_amp
+from .automap import AUTOMATIC_RIG, AutomaticMapError, automatic_map
 from .asfamc import read_asf_amc
 from .bvh import read_bvh
 from .clip import Clip, MocapError
+from .kinematics import chain_length, unit_for_chain
 from .rigs import TARGETS, builtin_map, check_map, detect_rig, load_map, set_override
 
 OUTPUT_FPS = 25.0
-TYPICAL_HEAD_TO_ANKLE_M = 1.5   # measured chains: CMU subjects 01, 02 1.51 m; cgspeed 1.57; CC 1.71
-UNITS_M = {"m": 1.0, "cm": 0.01, "inch": 0.0254, "mm": 0.001}
 UP_TO_WORLD = {
     "z": np.eye(3),
     "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
@@ -137,29 +137,12 @@ def clip_identity(path):
     return "_".join(_safe(part) for part in (set_name, *parts)), _safe(subject), set_name
 
 
-def _chain_length(motion, a, b):
-    """Sum of OFFSET lengths on the tree path between joints a and b."""
-    def ancestors(j):
-        chain = []
-        while j >= 0:
-            chain.append(j)
-            j = motion.parents[j]
-        return chain
-    up_a, up_b = ancestors(a), ancestors(b)
-    common = set(up_a) & set(up_b)
-    path = [j for j in up_a if j not in common] + [j for j in up_b if j not in common]
-    return float(np.linalg.norm(motion.offsets[path], axis=1).sum())
-
-
 def detect_unit(motion, joint_map, path):
     """Metres per file unit: the candidate making the head-ankle chain closest to a person's."""
     index = {name: i for i, name in enumerate(motion.joint_names)}
     head = index[joint_map.joints["head"].joint]
-    chain = np.mean([_chain_length(motion, head, index[joint_map.joints[ankle].joint])
-                     for ankle in ("R_ankle", "L_ankle")])
-    if chain <= 0:
-        raise MocapError(f"{path}: cannot tell the unit: head and ankles coincide; set unit_m in a map file")
-    return min(UNITS_M.values(), key=lambda unit: abs(np.log(chain * unit / TYPICAL_HEAD_TO_ANKLE_M)))
+    return unit_for_chain(np.mean([chain_length(motion, head, index[joint_map.joints[ankle].joint])
+                                   for ankle in ("R_ankle", "L_ankle")]), path)
 
 
 def detect_up_axis(head, ankles, path):
@@ -176,7 +159,7 @@ def _entry_points(entry, index, global_rotations, positions, offset_scale):
     """Positions (T, 3) of a map entry: weighted joints plus the offset in the joint's frame."""
     point = sum(weight * positions[:, index[name]] for name, weight in entry.weights.items())
     offset = np.asarray(entry.offset) * offset_scale
-    return point + global_rotations[:, index[entry.joint]] @ offset
+    return point + global_rotations[:, index[entry.frame_joint]] @ offset
 
 
 def _body_frame(left_minus_right, path):
@@ -188,21 +171,41 @@ def _body_frame(left_minus_right, path):
     return frame
 
 
+def find_joint_map(motion, path, rig=None, map_file=None):
+    """(JointMap, the rig's joint names as it uses them, notes on its placements) for a motion:
+    ``map_file``'s, the built-in map ``rig`` (``"automatic"``: :mod:`.automap`'s), else the
+    first built-in map that fits the names, else the automatic map; MocapError when none does."""
+    if map_file:
+        joint_map = load_map(map_file)
+        return joint_map, check_map(joint_map, motion.joint_names, path), []
+    if rig == AUTOMATIC_RIG:
+        joint_map, notes = automatic_map(motion, path)
+        return joint_map, list(motion.joint_names), notes
+    if rig:
+        joint_map = builtin_map(rig)
+        return joint_map, check_map(joint_map, motion.joint_names, path), []
+    try:
+        joint_map, names = detect_rig(motion.joint_names, path)
+        return joint_map, names, []
+    except MocapError as unknown:
+        try:
+            joint_map, notes = automatic_map(motion, path)
+        except AutomaticMapError as failed:
+            raise MocapError(f"{unknown}; the automatic joint map found none: {failed.reason}") from None
+    return joint_map, list(motion.joint_names), notes
+
+
 def load_clip(path, rig=None, map_file=None, fps=OUTPUT_FPS):
     """Load one mocap file as a :class:`Clip` of 15 world joints and the head, at ``fps``.
 
-    ``rig`` names a built-in joint map; ``map_file`` is a YAML/JSON map for other rigs; with
-    neither the rig is detected from the joint names.
+    ``rig`` names a built-in joint map (or ``"automatic"``); ``map_file`` is a YAML/JSON map for
+    other rigs; with neither, :func:`find_joint_map` chooses.
     """
     path = Path(path)
     if not fps > 0:
         raise ValueError(f"fps must be positive, got {fps}")
-    joint_map = load_map(map_file) if map_file else builtin_map(rig) if rig else None
     motion = read_motion(path)
-    if joint_map is None:
-        joint_map, motion.joint_names = detect_rig(motion.joint_names, path)
-    else:
-        motion.joint_names = check_map(joint_map, motion.joint_names, path)
+    joint_map, motion.joint_names, _ = find_joint_map(motion, path, rig, map_file)
     corrections = set_override(path)
     # a map's rate wins over the set's correction, which wins over the file's
     motion.fps = float(joint_map.fps or corrections.get("fps_override") or motion.fps)

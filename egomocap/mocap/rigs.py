@@ -15,6 +15,7 @@ A map (YAML or JSON; the built-ins are ``rigs/<rig>.yaml``) has:
     joints:                      # all of Neck ... L_foot and head, each one of:
       Neck: neck                 #   a joint name (BVH End Sites are "<joint>_end")
       R_foot: {joint: rFoot, offset: [0.0, -0.05, 0.13]}   # + fixed offset in metres, joint's frame
+      Neck: {joint: neck0, frame: chest, offset: [0, 0.09, 0]}  # the offset in another joint's frame
       L_hip: {blend: {a: 0.5, b: 0.5}}                     # weighted mean of joints (sum 1)
 
 ``head`` is the base of the skull (top of the neck), where the camera is mounted; it must name a
@@ -43,15 +44,25 @@ _KEYS = {"rig", "unit_m", "up_axis", "fps", "position_channels", "head_axes", "j
 @dataclass(frozen=True)
 class JointEntry:
     """A target point: the weighted sum of joint positions, plus ``offset`` turned by the global
-    rotation of :attr:`joint`."""
+    rotation of :attr:`frame_joint`."""
 
     weights: dict                # joint name -> weight (one joint with weight 1 unless a blend)
-    offset: tuple = (0.0, 0.0, 0.0)  # metres, in the joint's local frame
+    offset: tuple = (0.0, 0.0, 0.0)  # metres, in the frame joint's local frame
+    frame: str | None = None     # the joint whose frame the offset is in (default: the joint)
 
     @property
     def joint(self):
-        """The joint whose rotation the entry follows (the first of a blend)."""
+        """The (first) joint of the entry."""
         return next(iter(self.weights))
+
+    @property
+    def frame_joint(self):
+        """The joint whose rotation turns the offset."""
+        return self.frame or self.joint
+
+    @property
+    def names(self):
+        return list(self.weights) + ([self.frame] if self.frame else [])
 
 
 @dataclass(frozen=True)
@@ -70,8 +81,8 @@ class JointMap:
     def missing_joints(self, rig_joints):
         """Targets whose entries name joints absent from ``rig_joints``: {target: [missing names]}."""
         present = set(rig_joints)
-        return {target: [n for n in entry.weights if n not in present]
-                for target, entry in self.joints.items() if any(n not in present for n in entry.weights)}
+        return {target: [n for n in entry.names if n not in present]
+                for target, entry in self.joints.items() if any(n not in present for n in entry.names)}
 
 
 def _entry(source, target, value):
@@ -79,7 +90,7 @@ def _entry(source, target, value):
     if isinstance(value, str):
         return JointEntry({value: 1.0})
     if not isinstance(value, dict):
-        raise MocapError(f"{where}: expected a joint name, {{joint, offset}} or {{blend}}, got {value!r}")
+        raise MocapError(f"{where}: expected a joint name, {{joint, offset, frame}} or {{blend}}, got {value!r}")
     if "blend" in value:
         weights = value["blend"]
         if set(value) != {"blend"} or not isinstance(weights, dict) or not weights:
@@ -91,7 +102,9 @@ def _entry(source, target, value):
         if abs(sum(weights.values()) - 1) > 1e-6:
             raise MocapError(f"{where}: blend weights sum to {sum(weights.values()):g}, not 1")
         return JointEntry(weights)
-    if "joint" in value and set(value) <= {"joint", "offset"} and isinstance(value["joint"], str):
+    if "joint" in value and set(value) <= {"joint", "offset", "frame"} and isinstance(value["joint"], str):
+        if not isinstance(value.get("frame", ""), str):
+            raise MocapError(f"{where}: frame must name a joint, got {value['frame']!r}")
         offset = value.get("offset", (0.0, 0.0, 0.0))
         try:
             offset = tuple(float(v) for v in offset)
@@ -99,8 +112,8 @@ def _entry(source, target, value):
             offset = ()
         if len(offset) != 3:
             raise MocapError(f"{where}: offset must be three numbers (metres), got {value.get('offset')!r}")
-        return JointEntry({value["joint"]: 1.0}, offset)
-    raise MocapError(f"{where}: expected a joint name, {{joint, offset}} or {{blend}}, got {value!r}")
+        return JointEntry({value["joint"]: 1.0}, offset, value.get("frame"))
+    raise MocapError(f"{where}: expected a joint name, {{joint, offset, frame}} or {{blend}}, got {value!r}")
 
 
 def _head_axes(source, value):
