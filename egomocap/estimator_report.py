@@ -54,18 +54,19 @@ def picture_row(cache, crop, uv_pred, indices, caption):
 
 
 def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictures=6, progress=print,
-                     renderer="capsules"):
+                     renderer="capsules", flip_test=False):
     """Figures and pictures of ``model`` on the val split rendered with each of ``calibrations``."""
     from ego_msgs_py.fisheye import FisheyeCamera
     from ego_pose_estimator.estimator import load_estimator
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    report, rows = {"model": str(model), "split": "val", "renderer": renderer, "calibrations": {}}, []
+    report, rows = {"model": str(model), "split": "val", "renderer": renderer, "flip_test": flip_test,
+                    "calibrations": {}}, []
     indices = None
     for calibration in calibrations:
         name = Path(calibration).stem
-        estimator = load_estimator(model, FisheyeCamera.from_file(calibration))
+        estimator = load_estimator(model, FisheyeCamera.from_file(calibration), flip_test=flip_test)
         if estimator.crop.input_size != 256:
             raise ValueError(f"{model}: the report renders 256x256 crops; this model takes {estimator.crop.input_size}")
         cache = build_cache(dataset, calibration, Path(cache_dir) / name, "val", looks=1, jobs=jobs, progress=progress,
@@ -85,7 +86,8 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
                                 "(green: truth, magenta: estimate)"))
     cv2.imwrite(str(out / "ESTIMATOR_val.png"), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
     (out / "ESTIMATOR.json").write_text(json.dumps(report, indent=2))
-    lines = [f"Estimator `{Path(str(model)).name}` on the val split ({len(cache)} rendered frames per camera)", "",
+    lines = [f"Estimator `{Path(str(model)).name}`{' with the flip test' if flip_test else ''} on the val split "
+             f"({len(cache)} rendered frames per camera)", "",
              "| calibration | " + " | ".join(label for _, label, _ in TABLE_KEYS) + " |",
              "|---" * (len(TABLE_KEYS) + 1) + "|"]
     for name, figures in report["calibrations"].items():
@@ -115,6 +117,8 @@ def add_estimator_report_command(commands):
     parser.add_argument("--jobs", type=int, default=2, help="render processes")
     parser.add_argument("--renderer", choices=RENDERERS, default="capsules",
                         help="val renders: capsule bodies (the shipped model's training data) or anny meshes")
+    parser.add_argument("--flip-test", action="store_true",
+                        help="also run each frame mirrored and average (the estimator node's flip_test)")
     parser.set_defaults(run=_run_estimator_report)
 
 
@@ -125,5 +129,6 @@ def _run_estimator_report(args):
     for calibration in calibrations:
         if not Path(calibration).is_file():
             raise ValueError(f"calibration {calibration}: no such file")
-    estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs, renderer=args.renderer)
+    estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs, renderer=args.renderer,
+                     flip_test=args.flip_test)
     print((Path(args.out) / "ESTIMATOR.md").read_text(), end="")

@@ -190,3 +190,40 @@ def test_export_command_writes_a_model_the_api_loads(tmp_path, camera, frames, c
     assert main(["export-estimator", "--format", "onnx", "--out", str(tmp_path), "--model", "none.pt"]) == 2
     err = capsys.readouterr().err
     assert "none.pt" in err and len(err.strip().splitlines()) == 1
+
+
+class BrightnessModel(nn.Module):
+    """Every joint's heatmap is the input's brightness pooled onto the 64x64 grid (so a mirrored
+    input gives a mirrored map); joint j's distance is (j + 1) / 10 m whatever the input."""
+
+    def forward(self, x):
+        maps = torch.nn.functional.avg_pool2d(x.mean(1, keepdim=True) + 1.0, 4).expand(-1, 15, -1, -1)
+        return maps.contiguous(), torch.arange(1.0, 16.0).div(10.0).expand(x.shape[0], -1)
+
+
+def test_flip_test_maps_the_mirrored_run_back_and_swaps_the_sides(camera):
+    from ego_msgs_py.skeleton import MIRROR
+    from ego_pose_estimator.estimator import BUILTIN, PoseEstimator, _TorchRunner
+
+    crops = np.zeros((2, 256, 256, 3), np.uint8)
+    crops[0, 96:104, 60:68] = 255   # a bright patch left of the centre, and one lower right
+    crops[1, 180:188, 170:178] = 255
+    calls = []
+
+    def runner(x):
+        calls.append(len(x))
+        return _TorchRunner(BrightnessModel(), nhwc_as_channels_last=True)(x)
+
+    plain = PoseEstimator(BUILTIN, runner, camera, "test").estimate_crops(crops)
+    flipped = PoseEstimator(BUILTIN, runner, camera, "test", flip_test=True).estimate_crops(crops)
+    assert calls == [2, 4]  # the mirrored crops go in the same batch
+    # Mirrored, run and mirrored back: the same maps (the patch's peak in place, not also at its
+    # mirror image), up to the blur of two sub-pixel resamplings at the patch's sharp edges.
+    np.testing.assert_allclose(flipped.heatmaps, plain.heatmaps, atol=0.15 * plain.heatmaps.max())
+    np.testing.assert_allclose(flipped.heatmaps.sum((2, 3)), plain.heatmaps.sum((2, 3)), rtol=0.01)
+    np.testing.assert_allclose(MO2CAP2_CROP.heatmap_peaks(flipped.heatmaps)[0],
+                               MO2CAP2_CROP.heatmap_peaks(plain.heatmaps)[0], atol=0.5)
+    # Distances: each joint's the mean of its own and its mirror joint's.
+    expected = (np.arange(1, 16) + np.arange(1, 16)[list(MIRROR)]) / 20.0
+    np.testing.assert_allclose(np.linalg.norm(flipped.local_pose, axis=-1), np.broadcast_to(expected, (2, 15)),
+                               rtol=1e-6)

@@ -36,6 +36,7 @@ DEFAULT_PARAMETERS = {
     "reliable_input": True,
     "device": "cpu",
     "threads": 1,
+    "flip_test": False,
     "qos_depth": topics.IMAGE_INPUT_DEPTH,
     "backlog_frames": 8,
     "diagnostics_period_s": 1.0,
@@ -85,7 +86,7 @@ class PoseEstimatorNode(Node):
 
         try:
             camera = FisheyeCamera.from_file(p["calibration"])
-            self.estimator = load_estimator(p["model"], camera, threads=p["threads"])
+            self.estimator = load_estimator(p["model"], camera, threads=p["threads"], flip_test=p["flip_test"])
         except ValueError as err:
             raise ParameterError(str(err)) from None
         self.heatmaps_pub = self.create_publisher(Image, topics.HEATMAPS, topics.qos(topics.IMAGE_DEPTH))
