@@ -207,8 +207,10 @@ def summary_table(summary):
             ("/ego/global_pose messages", summary["global_pose_msgs"]),
             ("frames without a pose", summary["frames_without_pose"])]
     rows += [(key, f"{summary[key]:.1f}") for key in METRIC_KEYS if summary.get(key) is not None]
-    rows += [(key.replace("_", " "), f"{summary[key]:.1f}" if summary[key] is not None else "n/a")
-             for key in ("latency_ms_p50", "latency_ms_p95", "latency_ms_max")]
+    # With both modes run, each mode's row gives its latency (the default mode's is the top level's).
+    shown = ("latency_ms_max",) if summary.get("modes") else ("latency_ms_p50", "latency_ms_p95", "latency_ms_max")
+    rows += [(key.replace("_", " "), f"{summary[key]:.1f}" if summary[key] is not None else "n/a") for key in shown]
+
     def pair(first, second):
         return " / ".join("n/a" if value is None else f"{value:.1f}" for value in (first, second))
 

@@ -469,9 +469,8 @@ class SequenceOptimizer:
         if self.scale_estimator is not None and new:
             self.scale_estimator.add(np.stack([frames[i].local for i in new]), raw[new])
             self._scale_fed = start + new[-1] + 1
-        scale = 1.0
-        if self.scale_estimator is not None and self.scale_estimator.scale is not None:
-            scale = float(self.scale_estimator.scale)
+        estimate = self.scale_estimator.scale if self.scale_estimator is not None else None  # a solve: once
+        scale = 1.0 if estimate is None else float(estimate)
         filled, source = metric_camera_poses(raw, self._last_pose, scale)
         return filled, source, scale
 
