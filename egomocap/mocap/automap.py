@@ -40,7 +40,7 @@ import numpy as np
 from ego_msgs_py.transforms import quaternion_to_matrix
 
 from .clip import MocapError
-from .kinematics import chain_length, forward_kinematics, unit_for_chain
+from .kinematics import ancestors, chain_length, forward_kinematics, unit_for_chain
 from .rigs import TARGETS, JointEntry, JointMap
 
 AUTOMATIC_RIG = "automatic"
@@ -115,14 +115,6 @@ def _depths(parents):
     return depth
 
 
-def _ancestors(parents, j):
-    chain = []
-    while parents[j] >= 0:
-        j = parents[j]
-        chain.append(j)
-    return chain
-
-
 def find_roles(names, parents):
     """{(side, role) or role: joint index} from the names: the most preferred word of each role,
     nearest the root among equals. End points ("<joint>_end") take no role."""
@@ -187,7 +179,7 @@ def automatic_map(motion, path):
     unit_m = motion.unit_m or unit_for_chain(np.mean([chain_length(motion, roles["head"], roles[s, "ankle"])
                                                       for s in ("R", "L")]), path)
     points = positions * unit_m
-    geometry = _Geometry(points, roles, names, parents, path)
+    geometry = _Geometry(points, roles, names, path)
     geometry.check_person()
     joints, notes = _placements(motion, roles, names, parents, geometry)
     head_axes = None if _is_bind_pose(motion, roles) else _head_axes_from_motion(motion, frames, relative, roles,
@@ -209,11 +201,11 @@ def _check_chains(roles, names, parents, path):
         for chain in (("hip", "knee", "ankle", "toe"), ("shoulder", "elbow", "wrist")):
             present = [r for r in chain if (side, r) in roles]
             for outer, inner in zip(present[1:], present[:-1]):
-                if roles[side, inner] not in _ancestors(parents, roles[side, outer]):
+                if roles[side, inner] not in ancestors(parents, roles[side, outer]):
                     raise AutomaticMapError(
                         path, f"{_target_of((side, outer))} ({names[roles[side, outer]]}) does not hang below "
                               f"{_target_of((side, inner))} ({names[roles[side, inner]]}) in the hierarchy")
-    if "neck" in roles and roles["neck"] not in _ancestors(parents, roles["head"]):
+    if "neck" in roles and roles["neck"] not in ancestors(parents, roles["head"]):
         raise AutomaticMapError(path, f"the head ({names[roles['head']]}) does not hang below the neck "
                                       f"({names[roles['neck']]})")
 
@@ -239,8 +231,8 @@ def _root_offset_is_added(motion, frames, roles):
 class _Geometry:
     """The named joints over the checked frames (metres, file axes) and the body's axes per frame."""
 
-    def __init__(self, points, roles, names, parents, path):
-        self.points, self.roles, self.names, self.parents, self.path = points, roles, names, parents, path
+    def __init__(self, points, roles, names, path):
+        self.points, self.roles, self.names, self.path = points, roles, names, path
         self.hips = 0.5 * (self.at("R", "hip") + self.at("L", "hip"))
         self.shoulders = 0.5 * (self.at("R", "shoulder") + self.at("L", "shoulder"))
         self.up = _unit_vector(self.shoulders - self.hips)  # along the spine, whatever the posture
@@ -398,8 +390,8 @@ def _starts_with_the_clavicles(roles, parents, geometry):
     """Whether the neck joint lies where both shoulders' chains branch off (within NECK_AT_CLAVICLES_M)."""
     neck = roles["neck"]
     for side in ("R", "L"):
-        chain = [roles[side, "shoulder"]] + _ancestors(parents, roles[side, "shoulder"])
-        common = next((j for j in [neck] + _ancestors(parents, neck) if j in chain), None)
+        chain = [roles[side, "shoulder"]] + ancestors(parents, roles[side, "shoulder"])
+        common = next((j for j in [neck] + ancestors(parents, neck) if j in chain), None)
         if common is None or common == chain[0]:
             return False
         start = chain[chain.index(common) - 1]
@@ -421,11 +413,11 @@ def _head_axes_from_motion(motion, frames, relative, roles, geometry, path):
     local_left = np.einsum("tji,tj->ti", head, _unit_vector(line)).mean(0)
     axes = []
     for what, vector in (("up", local_up), ("left", local_left)):
-        axis = int(np.argmax(np.abs(vector)))
-        if abs(vector[axis]) < 0.8 * np.linalg.norm(vector) or np.linalg.norm(vector) < 0.5:
+        axis = _nearest_axis(vector)
+        if np.dot(axis, vector) < 0.8 * np.linalg.norm(vector) or np.linalg.norm(vector) < 0.5:
             geometry.fail(f"the all-zero pose is no bind pose and no axis of the head joint's frame points {what} "
                           "steadily, so the head's axes are unknown (give head_axes in a map file)")
-        axes.append(np.eye(3)[axis] * np.sign(vector[axis]))
+        axes.append(axis)
     up, left = axes
     if abs(np.dot(up, left)) > 0.5:
         geometry.fail("the head joint's frame gives the same axis for up and left; give head_axes in a map file")

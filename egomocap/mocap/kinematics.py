@@ -118,15 +118,18 @@ def forward_kinematics(parents, local_rotations, local_translations):
 
 
 
+def ancestors(parents, j):
+    """Joint j's ancestors, its parent first, up to the root."""
+    chain = []
+    while parents[j] >= 0:
+        j = parents[j]
+        chain.append(j)
+    return chain
+
+
 def chain_length(motion, a, b):
     """Sum of OFFSET lengths on the tree path between joints a and b (file units)."""
-    def ancestors(j):
-        chain = []
-        while j >= 0:
-            chain.append(j)
-            j = motion.parents[j]
-        return chain
-    up_a, up_b = ancestors(a), ancestors(b)
+    up_a, up_b = [a] + ancestors(motion.parents, a), [b] + ancestors(motion.parents, b)
     common = set(up_a) & set(up_b)
     path = [j for j in up_a if j not in common] + [j for j in up_b if j not in common]
     return float(np.linalg.norm(motion.offsets[path], axis=1).sum())
