@@ -50,6 +50,7 @@ import yaml
 from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer
 
 from egomocap.dataset import FPS
+from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS
 
 BAG_T0_NS = 1_700_000_000 * 10**9  # stamp of frame 0 of every made bag
 FRAME_NS = int(round(1e9 / FPS))
@@ -419,7 +420,7 @@ class MakeSummary:
 
 
 def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", images="png", seed=0, model="shipped",
-             renderer="capsules"):
+             renderer=DEFAULT_RENDERER):
     """Write the bag of one mocap clip (module docstring) to ``out``, which must not exist; the
     first ``max_frames`` frames (default all). Written under a temporary name and renamed when
     complete, so a failed make leaves nothing. Returns a :class:`MakeSummary`."""
@@ -939,7 +940,6 @@ def convert_bag(source, out, storage="sqlite3", warn=print):
 
 
 def add_bag_commands(commands):
-    from egomocap.estimator_data import RENDERERS
     from egomocap.paths import default_calibration
 
     bag = commands.add_parser("bag", help="make a demo bag from mocap; play a bag into the graph; record topics")
@@ -958,8 +958,8 @@ def add_bag_commands(commands):
                       help="png: sensor_msgs/CompressedImage, lossless (default); raw: sensor_msgs/Image rgb8")
     make.add_argument("--seed", type=int, default=0, help="the eval's seed: scene, body look and SLAM noise")
     make.add_argument("--model", default="shipped", help="the estimator whose input crop the frames are rendered at")
-    make.add_argument("--renderer", choices=RENDERERS, default="capsules",
-                      help="capsule bodies on the mocap's skeleton, or an anny mesh posed from it (as `egomocap eval`)")
+    make.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER,
+                      help="an anny mesh posed from the mocap, or capsule bodies on its skeleton (as `egomocap eval`)")
     make.set_defaults(run=_run_make)
 
     play = actions.add_parser("play", help="publish a bag's messages at their recorded timing")

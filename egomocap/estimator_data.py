@@ -34,10 +34,12 @@ from egomocap.render.cli import frame_rng, load_sequence, sequence_look
 
 CACHE_VERSION = 2
 LABEL_KEYS = ("joints_2d", "distances", "local", "visible", "in_circle", "clip", "frame")
-# "capsules": render/renderer.py, what the shipped estimator was trained on (kept to reproduce it
-# until the mesh-trained one ships); "mesh": anny bodies, render/mesh_renderer.py, whose labels
-# are the drawn body's own joints.
+# "mesh": anny bodies, render/mesh_renderer.py, whose labels are the drawn body's own joints: what
+# the shipped estimator is trained and judged on. "capsules": render/renderer.py, the mocap's own
+# skeleton drawn, kept where the truth must be the mocap's joints exactly (the oracle's tests) and
+# to reproduce the first, capsule-trained estimator (git history).
 RENDERERS = ("capsules", "mesh")
+DEFAULT_RENDERER = "mesh"
 
 
 def file_digest(path):
@@ -194,7 +196,7 @@ class RenderCache:
 
 
 def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, seed=0, jobs=2, progress=print,
-                renderer="capsules", pose_mix=0.0):
+                renderer=DEFAULT_RENDERER, pose_mix=0.0):
     """Render (or reuse) the cache of ``split`` with ``renderer`` (RENDERERS); returns the :class:`RenderCache`.
     ``pose_mix``: the share of chunks whose poses are composed from the split's other clips (mesh only)."""
     if renderer not in RENDERERS:

@@ -13,6 +13,7 @@ Writes ``OUT/ESTIMATOR.json`` (figures per calibration), ``OUT/ESTIMATOR.md`` (t
 skeleton in green and the prediction in magenta.
 """
 
+import argparse
 import json
 from pathlib import Path
 
@@ -20,7 +21,8 @@ import cv2
 import numpy as np
 
 from ego_msgs_py.skeleton import DRAW_EDGES
-from egomocap.estimator_data import RENDERERS, build_cache
+from ego_pose_estimator.estimator import FLIP_TEST, load_estimator
+from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS, build_cache
 from egomocap.train_estimator import predict, validation_figures
 
 TILE = 384
@@ -54,10 +56,9 @@ def picture_row(cache, crop, uv_pred, indices, caption):
 
 
 def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictures=6, progress=print,
-                     renderer="capsules", flip_test=False):
+                     renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST):
     """Figures and pictures of ``model`` on the val split rendered with each of ``calibrations``."""
     from ego_msgs_py.fisheye import FisheyeCamera
-    from ego_pose_estimator.estimator import load_estimator
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -115,10 +116,10 @@ def add_estimator_report_command(commands):
     parser.add_argument("--out", required=True, help="folder for ESTIMATOR.json, ESTIMATOR.md, ESTIMATOR_val.png")
     parser.add_argument("--cache", default="data/estimator_cache", help="folder for the cached renders")
     parser.add_argument("--jobs", type=int, default=2, help="render processes")
-    parser.add_argument("--renderer", choices=RENDERERS, default="capsules",
-                        help="val renders: capsule bodies (the shipped model's training data) or anny meshes")
-    parser.add_argument("--flip-test", action="store_true",
-                        help="also run each frame mirrored and average (the estimator node's flip_test)")
+    parser.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER,
+                        help="val renders: anny meshes (the shipped model's training data) or capsule bodies")
+    parser.add_argument("--flip-test", action=argparse.BooleanOptionalAction, default=FLIP_TEST,
+                        help="also run each frame mirrored and average (the estimator node's flip_test; default on)")
     parser.set_defaults(run=_run_estimator_report)
 
 

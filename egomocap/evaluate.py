@@ -32,6 +32,7 @@ import numpy as np
 import ego_global_optimizer
 from ego_msgs_py.transforms import apply_transform
 from egomocap.dataset import FPS, SPLITS, egocentric_clip, slam_seed, split_of
+from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS
 from egomocap.headcam import HeadCamera
 from egomocap.metrics import GLOBAL_WINDOW, globally_aligned, pose_metrics
 from egomocap.slam_sim import SlamNoise, simulate_slam
@@ -147,13 +148,13 @@ class MeshClip:
         return PosedBody(p.vertices[start:stop], p.joints[start:stop], p.world_from_camera[start:stop])
 
 
-def egocentric_trajectory(path, seed=0, slam_noise=SlamNoise(), max_frames=None, renderer="capsules"):
+def egocentric_trajectory(path, seed=0, slam_noise=SlamNoise(), max_frames=None, renderer=DEFAULT_RENDERER):
     """One mocap file as the head-mounted camera and its SLAM see it: the first ``max_frames``
     frames (default all), then the seeded SLAM simulation of just those. The offline benchmark
     and `egomocap bag make` both start here, so a live run on a bag sees the eval's inputs.
 
-    ``renderer`` (egomocap.estimator_data.RENDERERS): "capsules" draws the mocap's own skeleton;
-    "mesh" an anny body posed from it (:func:`drawn_as_mesh`)."""
+    ``renderer`` (egomocap.estimator_data.RENDERERS): "mesh" (the default) an anny body posed
+    from the mocap (:func:`drawn_as_mesh`); "capsules" draws the mocap's own skeleton."""
     _check_renderer(renderer)
     clip, local, cam_to_world = egocentric_clip(path)
     frames = slice(0, max_frames)
@@ -164,8 +165,6 @@ def egocentric_trajectory(path, seed=0, slam_noise=SlamNoise(), max_frames=None,
 
 
 def _check_renderer(renderer):
-    from egomocap.estimator_data import RENDERERS
-
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be one of {', '.join(RENDERERS)} (got {renderer!r})")
 
@@ -195,14 +194,14 @@ def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise()):
 
 
 def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, slam_noise=SlamNoise(),
-                 max_frames=None, renderer="capsules"):
+                 max_frames=None, renderer=DEFAULT_RENDERER):
     """The inputs every method shares for one mocap file, or None if its performer is not in ``split``."""
     from ego_msgs_py.fisheye import FisheyeCamera
     from egomocap.oracle import oracle_estimates, sequence_visibility
     from egomocap.render import FisheyeRenderer
 
     _check_renderer(renderer)
-    clip = egocentric_trajectory(path, seed, slam_noise, max_frames)
+    clip = egocentric_trajectory(path, seed, slam_noise, max_frames, renderer="capsules")  # the mocap's skeleton
     clip_split = split_of(clip.subject)
     if split != "all" and clip_split != split:
         return None
@@ -513,7 +512,7 @@ class ClipEvaluator:
     worker, so results do not depend on ``jobs``)."""
 
     def __init__(self, files, calibration, split="all", estimator="oracle", seed=0, jobs=1, max_frames=None,
-                 slam_scale=1.0, renderer="capsules"):
+                 slam_scale=1.0, renderer=DEFAULT_RENDERER):
         _check_renderer(renderer)
         self.files, self.calibration, self.split = [str(f) for f in files], str(calibration), split
         self.estimator, self.seed, self.jobs, self.max_frames = estimator, seed, max(1, jobs), max_frames
@@ -563,7 +562,7 @@ def tuning_objective(table, method="ours"):
 
 # --------------------------------------------------------------------------------- report
 
-def build_report(results, methods, calibration, estimator, settings, seed, slam_scale=1.0, renderer="capsules"):
+def build_report(results, methods, calibration, estimator, settings, seed, slam_scale=1.0, renderer=DEFAULT_RENDERER):
     table = aggregate(results, methods)
     segment_ms = [ms for r in results for ms in r["timings"].get("ours", [])]
     report = {
@@ -742,7 +741,6 @@ def tune(evaluator, start=None, sweeps=2, progress=print):
 # --------------------------------------------------------------------------------- commands
 
 def add_eval_commands(commands):
-    from egomocap.estimator_data import RENDERERS
     from egomocap.paths import default_calibration
 
     for name in ("eval", "tune"):
@@ -762,9 +760,9 @@ def add_eval_commands(commands):
         parser.add_argument("--seed", type=int, default=0)
         parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")
         parser.add_argument("--max-frames", type=int, default=None, help="at most N frames per clip (quick runs)")
-        parser.add_argument("--renderer", choices=RENDERERS, default="capsules",
-                            help="how the frames are drawn: capsule bodies on the mocap's skeleton, or an anny mesh "
-                                 "posed from it (whose joints are then the truth)")
+        parser.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER,
+                            help="how the frames are drawn: an anny mesh posed from the mocap (whose joints are "
+                                 "then the truth; the default), or capsule bodies on the mocap's skeleton")
         if name == "eval":
             parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
             parser.add_argument("--save-predictions", metavar="DIR", help="one <clip>.npz per clip: gt_global + each method")

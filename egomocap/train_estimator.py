@@ -49,7 +49,7 @@ from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
 from ego_pose_estimator.estimator import PoseEstimator
 from ego_pose_estimator.network import (NORM_MEAN, NORM_STD, EgoPoseNet, check_config, load_model, parameter_count,
                                         save_model)
-from egomocap.estimator_data import RENDERERS, build_cache, file_digest
+from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS, build_cache, file_digest
 from egomocap.metrics import align
 from egomocap.render.renderer import HEATMAP_SIGMA_CELLS
 from egomocap.train_prior import git_commit
@@ -281,7 +281,7 @@ def _progress_line(step, steps, losses, rate, started):
 def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32, lr=2e-3, weight_decay=1e-4,
                     warmup=300, distance_weight=20.0, looks=2, max_roll_deg=12.0, max_zoom=0.08, val_every=1000,
                     val_stride=2, checkpoint_every=500, seed=0, threads=2, jobs=2, resume=False, config=None,
-                    renderer="capsules", precision="auto", partial_crops=0.1, checkpoint=None, pose_mix=0.0,
+                    renderer=DEFAULT_RENDERER, precision="auto", partial_crops=0.1, checkpoint=None, pose_mix=0.0,
                     init_from=None, log=print):
     """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``).
     ``checkpoint``: the resumable state's file (default ``cache_dir/estimator_checkpoint.pt``).
@@ -451,8 +451,8 @@ def add_train_estimator_command(commands):
     parser.add_argument("--jobs", type=int, default=2, help="render processes (default 2)")
     parser.add_argument("--config", help='network config as JSON, e.g. \'{"widths": [32, 64, 128, 256]}\'')
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint (--checkpoint)")
-    parser.add_argument("--renderer", choices=RENDERERS, default="capsules",
-                        help="training renders: capsule bodies (the shipped model's) or anny meshes")
+    parser.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER,
+                        help="training renders: anny meshes (the shipped model's) or capsule bodies")
     parser.add_argument("--precision", choices=PRECISIONS, default="auto",
                         help="bfloat16 autocast or float32 (default auto: bfloat16 where the CPU has it natively)")
     parser.add_argument("--partial-crops", type=float, default=0.1,

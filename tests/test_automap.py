@@ -136,7 +136,7 @@ def test_a_batch_skips_the_unknown_rigs_only_when_asked(tmp_path, capsys):
 @needs_full_data
 def test_every_known_rig_maps_as_its_builtin_map():
     """The automatic map of one file per subject folder of every set equals the built-in map's
-    clip exactly (joints, head position and rotation); all 381 files: docs/mocap.md."""
+    clip exactly (joints, head position and rotation); all 381 files: docs/dataset.md."""
     files = find_mocap_files([FULL_DATA / "mocap", FULL_DATA / "mocap_more"])
     chosen = {}
     for path in files:

@@ -100,7 +100,7 @@ def test_yaml_describes_colour_layout_joint_order_depth_and_grid(camera, frames,
                     "joints": list(reversed(JOINT_NAMES))},
     }
     (tmp_path / "foreign.yaml").write_text(yaml.safe_dump(description))
-    estimator = load_estimator(tmp_path / "foreign.yaml", camera)
+    estimator = load_estimator(tmp_path / "foreign.yaml", camera, flip_test=False)  # its maps ignore the image
     out = estimator.estimate(frames)
 
     np.testing.assert_allclose(out.local_pose, np.broadcast_to(MEAN_LOCAL_POSE, out.local_pose.shape), atol=2e-3)

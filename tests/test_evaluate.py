@@ -121,8 +121,8 @@ def test_mesh_clips_take_the_drawn_body_as_truth_and_its_head_camera_for_slam():
     from ego_msgs_py.transforms import apply_transform
     from egomocap.evaluate import egocentric_trajectory, mesh_visibility, prepare_clip, rendered_crops
 
-    capsules = egocentric_trajectory(WALK, max_frames=12)
-    mesh = egocentric_trajectory(WALK, max_frames=12, renderer="mesh")
+    capsules = egocentric_trajectory(WALK, max_frames=12, renderer="capsules")
+    mesh = egocentric_trajectory(WALK, max_frames=12)  # the default renderer
     np.testing.assert_allclose(apply_transform(mesh.cam_to_world, mesh.local), mesh.gt_global, atol=1e-9)
     offset = np.linalg.norm(mesh.gt_global - capsules.gt_global, axis=2)
     assert 0.0 < np.median(offset) < 0.25  # another body in the same pose

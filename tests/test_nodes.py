@@ -160,3 +160,9 @@ def test_config_file_holds_exactly_the_node_defaults(package):
     data = yaml.safe_load((REPO / "ros_ws" / "src" / package / "config" / config).read_text())
     assert list(data) == [package] and list(data[package]) == ["ros__parameters"]
     assert flattened(data[package]["ros__parameters"]) == defaults
+
+
+def test_the_estimator_node_runs_the_estimator_as_the_api_and_commands_do():
+    from ego_pose_estimator.estimator import FLIP_TEST
+
+    assert ESTIMATOR_DEFAULTS["flip_test"] is FLIP_TEST

@@ -202,7 +202,7 @@ def test_mesh_renders_train_and_label_the_drawn_body(tiny_dataset, tmp_path, cap
     mesh = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "cache", "val", jobs=1,
                        progress=logs.append, renderer="mesh")
     capsules = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "capsules", "val", jobs=1,
-                           progress=logs.append)
+                           progress=logs.append, renderer="capsules")
     camera = FisheyeCamera.from_file(CALIBRATIONS["mo2cap2"])
     np.testing.assert_allclose(mesh.labels["joints_2d"], camera.project(mesh.labels["local"]), atol=1e-6)
     np.testing.assert_allclose(mesh.labels["distances"], np.linalg.norm(mesh.labels["local"], axis=2), atol=1e-6)

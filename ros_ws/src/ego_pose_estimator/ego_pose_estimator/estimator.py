@@ -56,6 +56,8 @@ FORMATS = ("torchscript", "onnx")
 COLOURS = {"rgb": 3, "bgr": 3, "mono": 1}
 LAYOUTS = ("nchw", "nhwc")
 DISTANCE_KINDS = ("distance", "depth")
+# The shipped network is measured, tuned and benchmarked with the flip test (PoseEstimator).
+FLIP_TEST = True
 MIN_RAY_Z = 0.05  # depth models: rays this close to 90 deg off axis would blow depth up into distance
 
 
@@ -233,7 +235,8 @@ class PoseEstimator:
     radially symmetric fisheye an exact camera motion, the one training mirrors with), and the
     mirrored outputs, flipped back with left and right swapped, are averaged with the plain ones:
     heatmaps and distances. Twice the network's work per frame, for the error of two views
-    (the v2 candidate on val: MPJPE 141.0 -> 132.5 mm averaging the 3D poses).
+    (the shipped network on val: MPJPE 130.0 -> 121.5 mm, PA-MPJPE 117.9 -> 111.0). On by default
+    (:data:`FLIP_TEST`) in :func:`load_estimator`, the node and the commands.
     """
 
     def __init__(self, description, runner, camera, name, flip_test=False):
@@ -356,7 +359,7 @@ class PoseEstimator:
         return EstimatorOutput(heatmaps=resampled, local_pose=local, confidence=confidence)
 
 
-def load_estimator(model, camera, threads=None, flip_test=False):
+def load_estimator(model, camera, threads=None, flip_test=FLIP_TEST):
     """A :class:`PoseEstimator` for ``model``: "shipped", a ``.pt`` of `egomocap train-estimator`,
     or the YAML description of a TorchScript / ONNX model. ``threads``: torch / ONNX Runtime
     intra-op threads (None: leave as is); ``flip_test``: see :class:`PoseEstimator`. ValueError
