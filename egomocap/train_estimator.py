@@ -302,6 +302,9 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         config = initial.config
     train = build_cache(dataset, calibration, cache_dir, "train", looks=looks, seed=seed, jobs=jobs, progress=log,
                         renderer=renderer, pose_mix=pose_mix)
+    if batch > len(train):
+        raise ValueError(f"batch {batch} is larger than the {len(train)} train renders of {dataset}: "
+                         f"pass a smaller --batch")
     val = build_cache(dataset, calibration, cache_dir, "val", looks=1, seed=seed, jobs=jobs, progress=log,
                       renderer=renderer)
     log("loading the train renders into memory")

@@ -233,9 +233,17 @@ def test_mesh_renders_train_and_label_the_drawn_body(tiny_dataset, tmp_path, cap
     mixed = RenderCache.load(tmp_path / "mix", "train")
     assert mixed.images.shape == plain.shape and not np.array_equal(mixed.images, plain)
     assert "pose_mix" not in json.loads((tmp_path / "mix" / "val_cache.json").read_text())  # val: the mocap's own
+    capsys.readouterr()
     assert main(["train-estimator", "--data", str(tiny_dataset), "--out", str(tuned), "--cache", str(tmp_path / "mix"),
-                 "--steps", "1", "--pose-mix", "0.5", "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 2
+                 "--steps", "1", "--pose-mix", "0.5", "--renderer", "capsules",
+                 "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 2
     assert "pose_mix composes anny poses" in capsys.readouterr().err
+    # The default batch (32) from the 12 renders of the cache above: refused, naming both.
+    assert main(["train-estimator", "--data", str(tiny_dataset), "--out", str(tmp_path / "big"), "--cache",
+                 str(tmp_path / "mix"), "--steps", "1", "--looks", "1", "--pose-mix", "1", "--jobs", "1",
+                 "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 2
+    err = capsys.readouterr().err
+    assert "batch 32 is larger than the 12 train renders" in err and len(err.strip().splitlines()) == 1
 
 
 def test_bad_input_is_one_line(tmp_path, capsys):
