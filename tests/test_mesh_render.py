@@ -71,6 +71,27 @@ def test_posed_limbs_point_where_the_mocap_points_and_stay_rigid(walks):
     assert (posed.joints[:, JOINT_INDEX["Neck"], 2] > posed.joints[:, JOINT_INDEX["R_hip"], 2] + 0.3).all()
 
 
+def test_posing_does_not_depend_on_the_processs_thread_count():
+    """A clip must render the same pixels in `bag make` (the caller's threads) as in the eval and
+    the training workers (one thread): posing always runs on one, and gives the threads back.
+    (Without that, 100 frames of the demo clip posed with 2 threads moved up to 6e-7 m.)"""
+    import torch
+
+    from data_files import DEMO_CLIP
+    from egomocap.evaluate import egocentric_trajectory
+
+    before = torch.get_num_threads()
+    vertices = {}
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            vertices[threads] = egocentric_trajectory(DEMO_CLIP, max_frames=100).mesh.posed_body.vertices
+            assert torch.get_num_threads() == threads
+    finally:
+        torch.set_num_threads(before)
+    assert np.array_equal(vertices[1], vertices[2])
+
+
 @pytest.mark.parametrize("height", HEIGHT_RANGE_M)
 def test_the_camera_sits_on_the_head_as_the_real_rig_does(walks, height):
     """METHOD_FACTS.md: the real rig's lens is about 0.29 m from the neck, 53 degrees off its axis

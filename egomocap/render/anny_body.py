@@ -31,6 +31,7 @@ that it loads in a fraction of a second. ``make install`` builds it.
 """
 
 import os
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -199,12 +200,27 @@ class BodyShape:
         return cls(phenotype, rest_height(phenotype))
 
 
+@contextmanager
+def _one_torch_thread(torch):
+    """anny on one thread, whatever the process uses: torch's float32 sums then do not depend on
+    the thread count, so a clip renders the same pixels in a training worker, `egomocap eval` and
+    `bag make`. (With 2 threads against 1 the vertices moved by up to 6e-7 m and the shading by a
+    grey level, which the estimator turned into another heatmap mode in 12 of 7500 joint-frames of
+    the demo clip, up to 0.86 m away.)"""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def rest_height(phenotype):
     """Standing height in metres of anny's rest mesh (crown to sole) for a phenotype."""
     import torch
 
     model = load_model()
-    with torch.no_grad():
+    with torch.no_grad(), _one_torch_thread(torch):
         z = model(pose_parameters=None, phenotype_kwargs=phenotype)["rest_vertices"][0, :, 2]
     return float(z.max() - z.min())
 
@@ -230,7 +246,7 @@ class AnnyBody:
         labels = list(self.model.bone_labels)
         self.bone_index = {name: i for i, name in enumerate(labels)}
         self.parents = [int(p) for p in self.model.bone_parents]
-        with torch.no_grad():
+        with torch.no_grad(), _one_torch_thread(torch):
             rest = self.model(pose_parameters=None, phenotype_kwargs=shape.phenotype, return_bone_ends=True)
         self.rest_orientation = rest["rest_bone_poses"][0, :, :3, :3].double().numpy()
         self.rest_vertices = rest["rest_vertices"][0].numpy()
@@ -299,7 +315,7 @@ class AnnyBody:
         count = len(joints)
         pose = np.tile(np.eye(4), (count, len(self.parents), 1, 1))
         pose[:, :, :3, :3] = self.bone_orientations(joints, world_from_head)
-        with torch.no_grad():
+        with torch.no_grad(), _one_torch_thread(torch):
             out = self.model(pose_parameters=torch.as_tensor(pose, dtype=torch.float32),
                              phenotype_kwargs={k: torch.full((count,), v) for k, v in self.shape.phenotype.items()},
                              return_bone_ends=True)
