@@ -126,35 +126,33 @@ def rigid_output_ms_per_frame(world, local, batch, fps=25.0):
 
 def estimator_figures(calibration, repeats=9, frames=40, threads=2):
     """``estimator_fps``: the shipped estimator as the node runs it (torch, BatchNorm folded,
-    channels-last, the flip test on: two network passes a frame), batch 1, ``threads`` threads, a
-    full 1280x1024 frame's crop, resize and normalisation and the peak decoding included; median
-    over ``repeats`` runs of the median frame rate of ``frames`` frames. Beside it the single pass
-    (``estimator_fps_single_pass``, the node's ``flip_test: false``), and, single pass too, the
-    same network exported to ONNX and run by ONNX Runtime and the plain eval-mode network without
-    the inference preparation; interleaved run by run so that a busy machine slows all alike."""
+    channels-last), batch 1, ``threads`` threads, a full 1280x1024 frame's crop, resize and
+    normalisation and the peak decoding included; median over ``repeats`` runs of the median
+    frame rate of ``frames`` frames. Beside it the same network exported to ONNX and run by ONNX
+    Runtime, the plain eval-mode network without the inference preparation, and the shipped one
+    with the flip test (``estimator_fps_flip_test``), interleaved with it run by run so that a
+    busy machine slows all alike."""
     import tempfile
 
     from ego_msgs_py.fisheye import FisheyeCamera
-    from ego_pose_estimator.estimator import (FLIP_TEST, SHIPPED_MODEL, PoseEstimator, estimator_fps, export_model,
-                                              load_estimator)
+    from ego_pose_estimator.estimator import SHIPPED_MODEL, PoseEstimator, estimator_fps, export_model, load_estimator
     from ego_pose_estimator.network import load_model
 
     camera = FisheyeCamera.from_file(calibration)
     network = load_model(SHIPPED_MODEL)
-    # What load_estimator("shipped") builds, and the same without the flip test.
-    shipped = PoseEstimator.from_network(network, camera, "shipped", flip_test=FLIP_TEST)
-    single = PoseEstimator.from_network(network, camera, "single pass")
+    shipped = PoseEstimator.from_network(network, camera, "shipped")  # what load_estimator("shipped") builds
     plain = PoseEstimator.from_network(network, camera, "plain eval", prepare=False)
+    flipped = PoseEstimator.from_network(network, camera, "flip test", flip_test=True)
     with tempfile.TemporaryDirectory() as folder:
-        onnx = load_estimator(export_model(network, folder, "onnx"), camera, threads=threads, flip_test=False)
-        rates = {"shipped": [], "single_pass": [], "onnxruntime": [], "plain_eval": []}
+        onnx = load_estimator(export_model(network, folder, "onnx"), camera, threads=threads)
+        rates = {"shipped": [], "onnxruntime": [], "plain_eval": [], "flip_test": []}
         for _ in range(repeats):
-            for name, estimator in (("shipped", shipped), ("single_pass", single), ("onnxruntime", onnx),
-                                    ("plain_eval", plain)):
+            for name, estimator in (("shipped", shipped), ("onnxruntime", onnx), ("plain_eval", plain),
+                                    ("flip_test", flipped)):
                 rates[name].append(estimator_fps(estimator, repeats=frames, threads=threads))
     medians = {name: round(float(np.median(values)), 1) for name, values in rates.items()}
-    return {"estimator_fps": medians["shipped"], "estimator_fps_single_pass": medians["single_pass"],
-            "estimator_fps_by_backend": {"torch_fused_channels_last": medians["single_pass"],
+    return {"estimator_fps": medians["shipped"], "estimator_fps_flip_test": medians["flip_test"],
+            "estimator_fps_by_backend": {"torch_fused_channels_last": medians["shipped"],
                                          "onnxruntime": medians["onnxruntime"],
                                          "torch_plain_eval": medians["plain_eval"]}}
 

@@ -47,10 +47,9 @@ def test_bench_writes_its_figures(tmp_path):
     assert figures["renderer_fps"] > 0 and figures["capsule_renderer_fps"] > 0 and figures["prior_window_ms"] > 0
     assert figures["renderer"]["frames"] == 25 and figures["renderer"]["repeats"] == 3
     backends = figures["estimator_fps_by_backend"]
-    assert figures["estimator_fps_single_pass"] == backends["torch_fused_channels_last"] > 0
+    assert figures["estimator_fps"] == backends["torch_fused_channels_last"] > 0
     assert backends["onnxruntime"] > 0 and backends["torch_plain_eval"] > 0
-    # As the node runs it, with the flip test: twice the network's work of the single pass.
-    assert 0 < figures["estimator_fps"] < figures["estimator_fps_single_pass"]
+    assert 0 < figures["estimator_fps_flip_test"] < figures["estimator_fps"]  # twice the network's work
     # The paper's configuration (latent 2048, 25 LBFGS iterations) does far more arithmetic.
     assert 0 < figures["optimizer_ms_per_segment"] < figures["paper_config_ms_per_segment"]
     assert figures["paper_to_default_ratio"] > 1

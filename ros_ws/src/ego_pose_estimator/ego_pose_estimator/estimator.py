@@ -56,8 +56,9 @@ FORMATS = ("torchscript", "onnx")
 COLOURS = {"rgb": 3, "bgr": 3, "mono": 1}
 LAYOUTS = ("nchw", "nhwc")
 DISTANCE_KINDS = ("distance", "depth")
-# The shipped network is measured, tuned and benchmarked with the flip test (PoseEstimator).
-FLIP_TEST = True
+# Off by default: with it the estimator node needs about 36 ms of CPU per frame on one thread of a
+# 2-core machine, too close to 25 fps' 40 ms (the demo skipped frames); docs/estimator.md.
+FLIP_TEST = False
 MIN_RAY_Z = 0.05  # depth models: rays this close to 90 deg off axis would blow depth up into distance
 
 
@@ -235,7 +236,7 @@ class PoseEstimator:
     radially symmetric fisheye an exact camera motion, the one training mirrors with), and the
     mirrored outputs, flipped back with left and right swapped, are averaged with the plain ones:
     heatmaps and distances. Twice the network's work per frame, for the error of two views
-    (the shipped network on val: MPJPE 130.0 -> 121.5 mm, PA-MPJPE 117.9 -> 111.0). On by default
+    (the shipped network on val: MPJPE 130.0 -> 121.5 mm, PA-MPJPE 117.9 -> 111.0). Off by default
     (:data:`FLIP_TEST`) in :func:`load_estimator`, the node and the commands.
     """
 

@@ -36,7 +36,7 @@ DEFAULT_PARAMETERS = {
     "reliable_input": True,
     "device": "cpu",
     "threads": 1,
-    "flip_test": True,  # as the shipped network is measured (estimator.FLIP_TEST)
+    "flip_test": False,  # estimator.FLIP_TEST
     "qos_depth": topics.IMAGE_INPUT_DEPTH,
     "backlog_frames": 8,
     "diagnostics_period_s": 1.0,
