@@ -119,7 +119,7 @@ def add_estimator_report_command(commands):
     parser.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER,
                         help="val renders: anny meshes (the shipped model's training data) or capsule bodies")
     parser.add_argument("--flip-test", action=argparse.BooleanOptionalAction, default=FLIP_TEST,
-                        help="also run each frame mirrored and average (the estimator node's flip_test; default on)")
+                        help="also run each frame mirrored and average (the estimator node's flip_test; default off)")
     parser.set_defaults(run=_run_estimator_report)
 
 
