@@ -106,10 +106,9 @@ def _donor_chunks(paths):
     return draw
 
 
-def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0, donor_paths=(), leg_turns=0.0):
+def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0, donor_paths=()):
     """(frame, camera-frame label joints) of a chunk drawn as one anny body in one look; with
-    probability ``pose_mix`` its pose is composed with limbs of ``donor_paths``' sequences, and of
-    those with probability ``leg_turns`` its legs turned beyond the mocap's
+    probability ``pose_mix`` its pose is composed with limbs of ``donor_paths``' sequences
     (:mod:`egomocap.render.pose_mix`)."""
     from ego_msgs_py.transforms import apply_transform, invert_transform
     from egomocap.render.anny_body import AnnyBody, BodyShape
@@ -127,7 +126,7 @@ def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0
     mix_rng = np.random.default_rng([seed, name_seed(chunk_name), 1])
     if pose_mix and mix_rng.random() < pose_mix:
         world_joints, world_from_head, _ = compose_chunk(mix_rng, world_joints, world_from_head,
-                                                         _donor_chunks(donor_paths), leg_turn_probability=leg_turns)
+                                                         _donor_chunks(donor_paths))
     posed = body.pose(world_joints, world_from_head)
     for offset, index in enumerate(range(start, stop)):
         frame = renderer.render(body, posed.vertices[offset], posed.joints[offset], posed.world_from_camera[offset],
@@ -146,11 +145,11 @@ def _one_thread():
 
 def _render_chunk(task):
     """Worker: one chunk of one clip in one look -> (images, labels)."""
-    kind, calibration, path, clip_index, name, start, stop, seed, pose_mix, donor_paths, leg_turns = task
+    kind, calibration, path, clip_index, name, start, stop, seed, pose_mix, donor_paths = task
     renderer = _renderer(kind, calibration)
     if kind == "mesh":
         frames = _mesh_frames(renderer, load_sequence(path), f"{name}/{start}", start, stop, seed, pose_mix,
-                              donor_paths, leg_turns)
+                              donor_paths)
     else:
         frames = _capsule_frames(renderer, load_sequence(path), f"{name}/{start}", start, stop, seed)
     images, labels = [], {key: [] for key in LABEL_KEYS}
@@ -166,14 +165,14 @@ def _render_chunk(task):
     return np.stack(images), {key: np.asarray(value) for key, value in labels.items()}
 
 
-def _chunk_tasks(kind, calibration, clips, looks, chunk, seed, pose_mix=0.0, leg_turns=0.0):
+def _chunk_tasks(kind, calibration, clips, looks, chunk, seed, pose_mix=0.0):
     tasks, paths = [], tuple(str(path) for _, path in clips)
     for look in range(looks):
         for clip_index, (name, path) in enumerate(clips):
             with np.load(path) as data:
                 frames = len(data["local"])
             tasks += [(kind, str(calibration), str(path), clip_index, name, start, min(start + chunk, frames),
-                       seed * 1000 + look, pose_mix, paths, leg_turns) for start in range(0, frames, chunk)]
+                       seed * 1000 + look, pose_mix, paths) for start in range(0, frames, chunk)]
     return tasks
 
 
@@ -197,20 +196,15 @@ class RenderCache:
 
 
 def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, seed=0, jobs=2, progress=print,
-                renderer=DEFAULT_RENDERER, pose_mix=0.0, leg_turns=0.0):
+                renderer=DEFAULT_RENDERER, pose_mix=0.0):
     """Render (or reuse) the cache of ``split`` with ``renderer`` (RENDERERS); returns the :class:`RenderCache`.
-    ``pose_mix``: the share of chunks whose poses are composed from the split's other clips (mesh only);
-    ``leg_turns``: the share of those whose legs are also turned beyond the mocap's."""
+    ``pose_mix``: the share of chunks whose poses are composed from the split's other clips (mesh only)."""
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, got {renderer!r}")
     if not 0.0 <= pose_mix <= 1.0:
         raise ValueError(f"pose_mix must be a share between 0 and 1, got {pose_mix}")
     if pose_mix and renderer != "mesh":
         raise ValueError("pose_mix composes anny poses: it needs renderer 'mesh'")
-    if not 0.0 <= leg_turns <= 1.0:
-        raise ValueError(f"leg_turns must be a share between 0 and 1, got {leg_turns}")
-    if leg_turns and not pose_mix:
-        raise ValueError("leg_turns turns the legs of composed chunks: it needs a pose_mix above 0")
     manifest, clips = split_clips(dataset_dir, split)
     cache_dir = Path(cache_dir)
     record = {"version": CACHE_VERSION, "renderer": renderer, "split": split, "looks": looks, "chunk": chunk,
@@ -220,8 +214,6 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
               "clips": [name for name, _ in clips]}
     if pose_mix:  # only then: caches made before pose mixing existed stay valid
         record["pose_mix"] = pose_mix
-    if leg_turns:
-        record["leg_turns"] = leg_turns
     record_path = cache_dir / f"{split}_cache.json"
     if record_path.is_file():
         try:
@@ -232,7 +224,7 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
             progress(f"{split}: reusing {done['frames']} cached renders in {cache_dir}")
             return RenderCache.load(cache_dir, split)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix, leg_turns)
+    tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix)
     total = sum(task[6] - task[5] for task in tasks)
     # Written beside and renamed when complete, so that a reader of the old cache keeps its file.
     partial = cache_dir / f"{split}_images.partial.npy"

@@ -282,11 +282,10 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
                     warmup=300, distance_weight=20.0, looks=2, max_roll_deg=12.0, max_zoom=0.08, val_every=1000,
                     val_stride=2, checkpoint_every=500, seed=0, threads=2, jobs=2, resume=False, config=None,
                     renderer=DEFAULT_RENDERER, precision="auto", partial_crops=0.1, checkpoint=None, pose_mix=0.0,
-                    leg_turns=0.0, init_from=None, log=print):
+                    init_from=None, log=print):
     """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``).
     ``checkpoint``: the resumable state's file (default ``cache_dir/estimator_checkpoint.pt``).
-    ``pose_mix``: share of the train chunks rendered with composed poses (:mod:`egomocap.render.pose_mix`);
-    ``leg_turns``: share of those whose legs are also turned beyond the mocap's.
+    ``pose_mix``: share of the train chunks rendered with composed poses (:mod:`egomocap.render.pose_mix`).
     ``init_from``: a model file of an earlier run to start from (a fine-tuning: its network config
     is used, and its CPU time counts in the total)."""
     bfloat16 = _use_bfloat16(precision)
@@ -302,7 +301,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
             raise ValueError(f"--config differs from the network of {init_from}, which a fine-tuning keeps")
         config = initial.config
     train = build_cache(dataset, calibration, cache_dir, "train", looks=looks, seed=seed, jobs=jobs, progress=log,
-                        renderer=renderer, pose_mix=pose_mix, leg_turns=leg_turns)
+                        renderer=renderer, pose_mix=pose_mix)
     if batch > len(train):
         raise ValueError(f"batch {batch} is larger than the {len(train)} train renders of {dataset}: "
                          f"pass a smaller --batch")
@@ -330,8 +329,6 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
            "dataset": dataset_identity(dataset)}
     if pose_mix:  # only then, so that checkpoints of runs before these options resume
         run["pose_mix"] = pose_mix
-    if leg_turns:
-        run["leg_turns"] = leg_turns
     init_record = None
     if initial is not None:
         earlier = initial.metadata.get("training", {})
@@ -421,7 +418,6 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         "training": {"steps": steps, "batch": batch, "lr": lr, "weight_decay": weight_decay, "warmup": warmup,
                      "distance_weight": distance_weight, "max_roll_deg": max_roll_deg, "max_zoom": max_zoom,
                      "seed": seed, "threads": threads, "partial_crops": partial_crops, "pose_mix": pose_mix,
-                     "leg_turns": leg_turns,
                      "init_from": init_record,
                      "precision": "bfloat16 autocast, fp32 weights" if bfloat16 else "float32",
                      "seconds": round(seconds, 1), "cpu_seconds": round(cpu_seconds, 1),
@@ -468,9 +464,6 @@ def add_train_estimator_command(commands):
     parser.add_argument("--pose-mix", type=float, default=0.0,
                         help="share of the training chunks whose poses are composed from limbs of other clips "
                              "with the head turned (mesh renderer; default 0)")
-    parser.add_argument("--leg-turns", type=float, default=0.0,
-                        help="share of the composed chunks whose legs are also turned beyond the mocap's: raised, "
-                             "spread, crossed, knees bent (needs --pose-mix; default 0)")
     parser.add_argument("--init-from", help="an estimator.pt of an earlier run to fine-tune (its network config)")
     parser.set_defaults(run=_run_train_estimator)
 
@@ -493,17 +486,13 @@ def _run_train_estimator(args):
         raise ValueError("--partial-crops must be between 0 and 1")
     if not 0.0 <= args.pose_mix <= 1.0:
         raise ValueError("--pose-mix must be between 0 and 1")
-    if not 0.0 <= args.leg_turns <= 1.0:
-        raise ValueError("--leg-turns must be between 0 and 1")
-    if args.leg_turns and not args.pose_mix:
-        raise ValueError("--leg-turns turns the legs of composed chunks: it needs a --pose-mix above 0")
     calibration = args.calibration or default_calibration()
     metadata = train_estimator(args.data, calibration, args.out, args.cache, steps=args.steps, batch=args.batch,
                                lr=args.lr, distance_weight=args.distance_weight, looks=args.looks,
                                val_every=args.val_every, seed=args.seed, threads=args.threads, jobs=args.jobs,
                                resume=args.resume, config=config, renderer=args.renderer,
                                precision=args.precision, partial_crops=args.partial_crops, checkpoint=args.checkpoint,
-                               pose_mix=args.pose_mix, leg_turns=args.leg_turns, init_from=args.init_from)
+                               pose_mix=args.pose_mix, init_from=args.init_from)
     v = metadata["validation"]
     print(json.dumps({"out": str(Path(args.out) / "estimator.pt"), "file_bytes": metadata["file_bytes"],
                       "seconds": metadata["training"]["seconds"], "error_2d_px": round(v["error_2d_px"], 2),

@@ -6,8 +6,7 @@ from ego_msgs_py.skeleton import JOINT_INDEX
 from ego_msgs_py.transforms import invert_transform
 from egomocap.dataset import egocentric_clip
 from egomocap.headcam import HeadCamera
-from egomocap.render.pose_mix import (FEET, LEG_TURN_DEG, LEGS, LIMBS, MAX_KNEE_BEND_DEG, compose_chunk,
-                                     torso_frames, turn_legs)
+from egomocap.render.pose_mix import FEET, LIMBS, compose_chunk, torso_frames
 from data_files import DEMO_CLIP, WALK
 
 J = JOINT_INDEX
@@ -57,56 +56,3 @@ def test_no_limb_drawn_keeps_the_body():
     joints, _, replaced = compose_chunk(np.random.default_rng(0), base, head, None, limb_probability=0.0)
     assert replaced == []
     np.testing.assert_array_equal(joints, base)
-
-
-def _angle_deg(a, b):
-    cos = np.sum(a * b, -1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-
-
-def test_turned_legs_keep_the_bones_the_body_and_a_human_knee():
-    base, _ = _world(DEMO_CLIP, 25)
-    rng = np.random.default_rng(5)
-    for _ in range(20):
-        joints = turn_legs(rng, base)
-        others = [j for j in range(len(J)) if j not in sum(([k, a, f] for _, k, a, f in LEGS.values()), [])]
-        np.testing.assert_array_equal(joints[:, others], base[:, others])  # hips, torso, arms, head stay
-        for hip, knee, ankle, foot in LEGS.values():
-            for parent, child in ((hip, knee), (knee, ankle), (ankle, foot)):
-                np.testing.assert_allclose(np.linalg.norm(joints[:, child] - joints[:, parent], axis=-1),
-                                           np.linalg.norm(base[:, child] - base[:, parent], axis=-1), atol=1e-9)
-            bend = _angle_deg(joints[:, knee] - joints[:, hip], joints[:, ankle] - joints[:, knee])
-            assert bend.max() <= MAX_KNEE_BEND_DEG + 1e-6
-            own = _angle_deg(base[:, knee] - base[:, hip], base[:, ankle] - base[:, knee])
-            assert np.all(bend >= np.minimum(own, MAX_KNEE_BEND_DEG) - 1e-6)  # bent further, never straightened
-            # Eased across the chunk: the thigh turns smoothly, within the draws' reach of its own direction.
-            thigh = joints[:, knee] - joints[:, hip]
-            assert _angle_deg(thigh[1:], thigh[:-1]).max() < 15.0
-            assert _angle_deg(thigh, base[:, knee] - base[:, hip]).max() < 80.0
-
-
-def test_a_raised_leg_goes_forward_and_an_abducted_one_outward():
-    """The signs: flexion swings the thigh toward the pelvis's forward, abduction away from the midline."""
-    base, _ = _world(WALK, 10)
-    _, pelvis = torso_frames(base)
-    saved = dict(LEG_TURN_DEG)
-    try:
-        for name, axis, sign in (("flexion", 0, {"R": 1, "L": 1}), ("abduction", 1, {"R": -1, "L": 1})):
-            LEG_TURN_DEG.update({k: (0.0, 0.0) for k in saved})
-            LEG_TURN_DEG[name] = (40.0, 40.0)
-            joints = turn_legs(np.random.default_rng(0), base)
-            for side, (hip, knee, _, _) in LEGS.items():
-                before = np.einsum("tji,tj->ti", pelvis, base[:, knee] - base[:, hip])[:, axis]
-                after = np.einsum("tji,tj->ti", pelvis, joints[:, knee] - joints[:, hip])[:, axis]
-                assert np.all(sign[side] * (after - before) > 0.1), (name, side)
-    finally:
-        LEG_TURN_DEG.update(saved)
-
-
-def test_leg_turns_in_a_composed_chunk_keep_a_foot_on_the_floor():
-    base, head = _world(WALK, 25)
-    joints, _, replaced = compose_chunk(np.random.default_rng(1), base, head, None, limb_probability=0.0,
-                                        leg_turn_probability=1.0)
-    assert replaced == ["leg_turns"]
-    np.testing.assert_allclose(joints[:, FEET, 2].min(1), base[:, FEET, 2].min(1), atol=1e-12)
-    assert np.abs(joints - base).max() > 0.05

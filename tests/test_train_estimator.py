@@ -233,15 +233,6 @@ def test_mesh_renders_train_and_label_the_drawn_body(tiny_dataset, tmp_path, cap
     mixed = RenderCache.load(tmp_path / "mix", "train")
     assert mixed.images.shape == plain.shape and not np.array_equal(mixed.images, plain)
     assert "pose_mix" not in json.loads((tmp_path / "mix" / "val_cache.json").read_text())  # val: the mocap's own
-    # Leg turns on top: recorded, and other renders than the composition alone; only on composed chunks.
-    turned = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "legs", "train", jobs=1, progress=logs.append,
-                         pose_mix=1.0, leg_turns=1.0)
-    assert json.loads((tmp_path / "legs" / "train_cache.json").read_text())["leg_turns"] == 1.0
-    assert not np.allclose(turned.labels["local"], mixed.labels["local"])
-    capsys.readouterr()
-    assert main(["train-estimator", "--data", str(tiny_dataset), "--out", str(tuned), "--cache", str(tmp_path / "legs"),
-                 "--steps", "1", "--leg-turns", "0.5", "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 2
-    assert "it needs a --pose-mix above 0" in capsys.readouterr().err
     capsys.readouterr()
     assert main(["train-estimator", "--data", str(tiny_dataset), "--out", str(tuned), "--cache", str(tmp_path / "mix"),
                  "--steps", "1", "--pose-mix", "0.5", "--renderer", "capsules",

@@ -14,10 +14,8 @@ the left arm and the legs (both together: a stance is one thing) by a donor chun
 direction in the donor's torso frame (the chest for arms, the pelvis for legs) set in the base's
 torso frame. The head frame turns about the neck joint by a rotation drawn per chunk and eased
 to a second draw across it (yaw about the spine, pitch about the shoulder line, roll), so the
-camera on it moves smoothly. With probability ``leg_turn_probability`` the legs are then turned
-beyond any mocap's (:func:`turn_legs`): the val dance raises and crosses legs that no train clip
-does, and a leg the network has not seen in that place errs most (docs/estimator.md). Then the
-body is moved vertically, per frame, so that its lowest ankle or foot is where the base's was.
+camera on it moves smoothly. Then the body is moved vertically, per frame, so that its lowest
+ankle or foot is where the base's was.
 """
 
 import numpy as np
@@ -36,14 +34,6 @@ LIMBS = {
 FEET = [_J[n] for n in ("R_ankle", "R_foot", "L_ankle", "L_foot")]
 # Head turn against the torso, degrees (uniform in +-): about the spine, the shoulder line, forward.
 HEAD_TURN_DEG = {"yaw": 35.0, "pitch": 20.0, "roll": 10.0}
-# Leg turns added to a leg's own pose, degrees (uniform in [low, high]): the thigh about the hip
-# forward (flexion) and outward (abduction; negative crosses the legs), the shank about the thigh's
-# axis (the hip's inward or outward rotation) and the knee bent further.
-LEG_TURN_DEG = {"flexion": (-20.0, 70.0), "abduction": (-15.0, 35.0), "twist": (-25.0, 25.0),
-                "knee": (0.0, 70.0)}
-MAX_KNEE_BEND_DEG = 150.0  # between the thigh's and the shank's directions
-LEGS = {"R": (_J["R_hip"], _J["R_knee"], _J["R_ankle"], _J["R_foot"]),
-        "L": (_J["L_hip"], _J["L_knee"], _J["L_ankle"], _J["L_foot"])}
 
 
 def _unit(v):
@@ -77,67 +67,23 @@ def graft_limb(base, donor, limb):
     return out
 
 
-def _eased(rng, count, ranges):
-    """(count, len(ranges)) angles in radians easing from one uniform draw in ``ranges`` to another."""
-    draws = [np.radians([rng.uniform(low, high) for low, high in ranges]) for _ in range(2)]
-    ease = 0.5 - 0.5 * np.cos(np.pi * np.linspace(0.0, 1.0, count))
-    return (1.0 - ease)[:, None] * draws[0] + ease[:, None] * draws[1]
-
-
 def _head_turns(rng, count, axes):
     """(count, 3, 3) world rotations easing from one random head turn to another over the chunk;
     ``axes`` (count, 3, 3): the torso frames whose columns give forward, left and up."""
-    angles = _eased(rng, count, [(-HEAD_TURN_DEG[k], HEAD_TURN_DEG[k]) for k in ("roll", "pitch", "yaw")])
+    draws = [np.radians([rng.uniform(-HEAD_TURN_DEG[k], HEAD_TURN_DEG[k]) for k in ("roll", "pitch", "yaw")])
+             for _ in range(2)]
+    ease = 0.5 - 0.5 * np.cos(np.pi * np.linspace(0.0, 1.0, count))
+    angles = (1.0 - ease)[:, None] * draws[0] + ease[:, None] * draws[1]  # (T, 3): roll, pitch, yaw
     turn = np.tile(np.eye(3), (count, 1, 1))
     for column in (2, 1, 0):  # yaw about up, then pitch about left, then roll about forward
         turn = turn @ axis_angle_to_matrix(axes[:, :, column], angles[:, column])
     return turn
 
 
-def _rotate_about(points, pivot, axis, angle):
-    """(T, K, 3) points turned by ``angle`` (T,) about ``axis`` (T, 3) through ``pivot`` (T, 3)."""
-    turn = axis_angle_to_matrix(axis, angle)
-    return pivot[:, None] + np.einsum("tij,tkj->tki", turn, points - pivot[:, None])
-
-
-def turn_legs(rng, joints):
-    """``joints`` (T, 15, 3) with each leg turned from its own pose by angles drawn per leg
-    (LEG_TURN_DEG) and eased across the chunk: flexion and abduction of the thigh about the hip in
-    the pelvis frame, a twist of the shank about the thigh, the knee bent further (kept within
-    MAX_KNEE_BEND_DEG). Bone lengths, the hips and the rest of the body stay."""
-    out = np.array(joints, dtype=np.float64)
-    count = len(out)
-    pelvis = torso_frames(out)[1]
-    forward, left = pelvis[:, :, 0], pelvis[:, :, 1]
-    for side, (hip, knee, ankle, foot) in LEGS.items():
-        flexion, abduction, twist, bend = _eased(rng, count, [LEG_TURN_DEG[k] for k in
-                                                               ("flexion", "abduction", "twist", "knee")]).T
-        outward = 1.0 if side == "L" else -1.0  # abducting the left leg turns it toward the pelvis's left
-        chain = [knee, ankle, foot]
-        # About the left axis a positive angle swings a hanging leg backward, hence the minus.
-        out[:, chain] = _rotate_about(out[:, chain], out[:, hip], left, -flexion)
-        out[:, chain] = _rotate_about(out[:, chain], out[:, hip], forward, outward * abduction)
-        thigh = _unit(out[:, knee] - out[:, hip])
-        out[:, [ankle, foot]] = _rotate_about(out[:, [ankle, foot]], out[:, hip], thigh, twist)
-        shank = _unit(out[:, ankle] - out[:, knee])
-        knee_angle = np.arccos(np.clip(np.sum(thigh * shank, -1), -1.0, 1.0))
-        bend = np.clip(bend, 0.0, np.maximum(np.radians(MAX_KNEE_BEND_DEG) - knee_angle, 0.0))
-        # The knee's hinge: across the thigh and shank, or for a straight leg the pelvis's left
-        # made square to the thigh.
-        hinge = np.cross(thigh, shank)
-        straight = np.linalg.norm(hinge, axis=-1) < 1e-3
-        hinge[straight] = np.cross(thigh[straight], np.cross(left[straight], thigh[straight]))
-        hinge = _unit(hinge)
-        # Bending further: the shank turns in the plane it spans with the thigh, away from it.
-        out[:, [ankle, foot]] = _rotate_about(out[:, [ankle, foot]], out[:, knee], hinge, bend)
-    return out
-
-
-def compose_chunk(rng, joints, world_from_head, donors, limb_probability=0.5, leg_turn_probability=0.0):
+def compose_chunk(rng, joints, world_from_head, donors, limb_probability=0.5):
     """A composed chunk: (joints (T, 15, 3), world_from_head (T, 4, 4)) from a base chunk's world
     joints and head frames, and ``donors``: a callable that, given T and a generator, returns
-    the world joints (T, 15, 3) of another chunk of mocap. Returns also the limbs replaced (and
-    "leg_turns" where :func:`turn_legs` turned the legs, with ``leg_turn_probability``)."""
+    the world joints (T, 15, 3) of another chunk of mocap. Returns also the limbs replaced."""
     count = len(joints)
     out = np.array(joints, dtype=np.float64)
     replaced = [limb for limb in LIMBS if rng.random() < limb_probability]
@@ -148,10 +94,6 @@ def compose_chunk(rng, joints, world_from_head, donors, limb_probability=0.5, le
     turn = _head_turns(rng, count, torso_frames(out)[0])
     head[:, :3, :3] = turn @ head[:, :3, :3]
     head[:, :3, 3] = neck + np.einsum("tij,tj->ti", turn, head[:, :3, 3] - neck)
-    # Drawn after the rest, and only when asked, so that chunks composed without it stay as they were.
-    if leg_turn_probability and rng.random() < leg_turn_probability:
-        out = turn_legs(rng, out)
-        replaced = replaced + ["leg_turns"]
     drop = joints[:, FEET, 2].min(axis=1) - out[:, FEET, 2].min(axis=1)
     out[..., 2] += drop[:, None]
     head[:, 2, 3] += drop
