@@ -165,9 +165,9 @@ def _render_chunk(task):
     return np.stack(images), {key: np.asarray(value) for key, value in labels.items()}
 
 
-def _chunk_tasks(kind, calibration, clips, looks, chunk, seed, pose_mix=0.0):
+def _chunk_tasks(kind, calibration, clips, looks, chunk, seed, pose_mix=0.0, first_look=0):
     tasks, paths = [], tuple(str(path) for _, path in clips)
-    for look in range(looks):
+    for look in range(first_look, looks):
         for clip_index, (name, path) in enumerate(clips):
             with np.load(path) as data:
                 frames = len(data["local"])
@@ -223,14 +223,34 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
         if done and {k: v for k, v in done.items() if k != "frames"} == record:
             progress(f"{split}: reusing {done['frames']} cached renders in {cache_dir}")
             return RenderCache.load(cache_dir, split)
+    else:
+        done = None
+    # Looks are rendered one after another, each from its own seed, so a cache of fewer looks made
+    # from the same inputs is the start of this one: only the missing looks are rendered.
+    kept = None
+    if done and {k: v for k, v in done.items() if k not in ("frames", "looks")} == \
+            {k: v for k, v in record.items() if k != "looks"} and done["looks"] < looks:
+        kept = RenderCache.load(cache_dir, split)
+        progress(f"{split}: keeping the {len(kept)} cached renders of {done['looks']} looks, "
+                 f"rendering looks {done['looks'] + 1}-{looks}")
     cache_dir.mkdir(parents=True, exist_ok=True)
-    tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix)
-    total = sum(task[6] - task[5] for task in tasks)
+    tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix,
+                         first_look=done["looks"] if kept else 0)
+    total = sum(task[6] - task[5] for task in tasks) + (len(kept) if kept else 0)
     # Written beside and renamed when complete, so that a reader of the old cache keeps its file.
     partial = cache_dir / f"{split}_images.partial.npy"
     images = np.lib.format.open_memmap(partial, mode="w+", dtype=np.uint8, shape=(total, 256, 256, 3))
     labels = {key: [] for key in LABEL_KEYS}
-    start_time, written = time.perf_counter(), 0
+    written = 0
+    if kept:
+        for begin in range(0, len(kept), 4096):
+            block = kept.images[begin:begin + 4096]
+            images[begin:begin + len(block)] = block
+        written = len(kept)
+        for key in LABEL_KEYS:
+            labels[key].append(kept.labels[key])
+        del kept
+    start_time, first_new = time.perf_counter(), written
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_one_thread) if jobs > 1 else None
     try:
         results = pool.map(_render_chunk, tasks, chunksize=4) if pool else map(_render_chunk, tasks)
@@ -240,7 +260,7 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
             for key in LABEL_KEYS:
                 labels[key].append(chunk_labels[key])
             if count % 40 == 0 or count == len(tasks):
-                rate = written / (time.perf_counter() - start_time)
+                rate = (written - first_new) / (time.perf_counter() - start_time)
                 progress(f"{split}: rendered {written}/{total} frames ({rate:.1f} frames/s, "
                          f"{(total - written) / rate / 60:.1f} min left)")
     finally:

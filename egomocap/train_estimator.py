@@ -307,8 +307,6 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
                          f"pass a smaller --batch")
     val = build_cache(dataset, calibration, cache_dir, "val", looks=1, seed=seed, jobs=jobs, progress=log,
                       renderer=renderer)
-    log("loading the train renders into memory")
-    train_images = np.ascontiguousarray(train.images)
     val_indices = np.arange(0, len(val), val_stride)
     augment = Augmenter(camera, max_roll_deg, max_zoom, noise_seed=seed, partial_crops=partial_crops)
 
@@ -366,7 +364,8 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
             group["lr"] = _learning_rate(step, steps, lr, warmup)
         chosen = np.sort(rng.choice(len(train), batch, replace=False))
         labels = train.labels
-        x, target_maps, target_distances = augment(train_images[chosen], labels["joints_2d"][chosen],
+        # train.images is memory-mapped (the page cache keeps what fits): a cache larger than memory trains too.
+        x, target_maps, target_distances = augment(train.images[chosen], labels["joints_2d"][chosen],
                                                    labels["distances"][chosen], labels["in_circle"][chosen], rng)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bfloat16):
             heatmaps, distances = model(x)

@@ -195,6 +195,26 @@ def test_cache_is_rendered_anew_when_its_inputs_change(tiny_dataset, tmp_path):
     assert first.images.shape == (12, 256, 256, 3) and first.labels["local"].shape == (12, 15, 3)
 
 
+def test_more_looks_extend_a_cache_to_what_a_fresh_render_gives(tiny_dataset, tmp_path):
+    logs = []
+    one = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "grown", "val", looks=1, jobs=1,
+                      progress=logs.append)
+    one_images = np.array(one.images)
+    grown = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "grown", "val", looks=2, jobs=1,
+                        progress=logs.append)
+    assert any("keeping the 12 cached renders of 1 looks" in line for line in logs)
+    fresh = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "fresh", "val", looks=2, jobs=1,
+                        progress=logs.append)
+    assert len(grown) == 24 and np.array_equal(np.asarray(grown.images[:12]), one_images)
+    assert np.array_equal(np.asarray(grown.images), np.asarray(fresh.images))
+    for key in grown.labels:
+        assert np.array_equal(grown.labels[key], fresh.labels[key]), key
+    assert not np.array_equal(np.asarray(grown.images[12:]), one_images)  # the new look draws other bodies
+    build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "grown", "val", looks=2, jobs=1,
+                progress=logs.append)
+    assert "reusing 24 cached renders" in logs[-1]
+
+
 def test_mesh_renders_train_and_label_the_drawn_body(tiny_dataset, tmp_path, capsys):
     """The anny-mesh cache: labels are the drawn body's joints (not the mocap's), consistent with
     the camera; a short run on it trains and records the renderer."""
