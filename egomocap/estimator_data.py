@@ -215,6 +215,7 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
     if pose_mix:  # only then: caches made before pose mixing existed stay valid
         record["pose_mix"] = pose_mix
     record_path = cache_dir / f"{split}_cache.json"
+    done = None
     if record_path.is_file():
         try:
             done = json.loads(record_path.read_text())
@@ -223,8 +224,6 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
         if done and {k: v for k, v in done.items() if k != "frames"} == record:
             progress(f"{split}: reusing {done['frames']} cached renders in {cache_dir}")
             return RenderCache.load(cache_dir, split)
-    else:
-        done = None
     # Looks are rendered one after another, each from its own seed, so a cache of fewer looks made
     # from the same inputs is the start of this one: only the missing looks are rendered.
     kept = None
@@ -235,14 +234,14 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
                  f"rendering looks {done['looks'] + 1}-{looks}")
     cache_dir.mkdir(parents=True, exist_ok=True)
     tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix,
-                         first_look=done["looks"] if kept else 0)
-    total = sum(task[6] - task[5] for task in tasks) + (len(kept) if kept else 0)
+                         first_look=done["looks"] if kept is not None else 0)
+    total = sum(task[6] - task[5] for task in tasks) + (len(kept) if kept is not None else 0)
     # Written beside and renamed when complete, so that a reader of the old cache keeps its file.
     partial = cache_dir / f"{split}_images.partial.npy"
     images = np.lib.format.open_memmap(partial, mode="w+", dtype=np.uint8, shape=(total, 256, 256, 3))
     labels = {key: [] for key in LABEL_KEYS}
     written = 0
-    if kept:
+    if kept is not None:
         for begin in range(0, len(kept), 4096):
             block = kept.images[begin:begin + 4096]
             images[begin:begin + len(block)] = block
