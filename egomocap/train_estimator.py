@@ -47,8 +47,8 @@ from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
 from ego_pose_estimator.estimator import PoseEstimator
-from ego_pose_estimator.network import (NORM_MEAN, NORM_STD, EgoPoseNet, check_config, load_model, parameter_count,
-                                        save_model)
+from ego_pose_estimator.network import (NORM_MEAN, NORM_STD, EgoPoseNet, check_config, deepened, load_model,
+                                        parameter_count, save_model)
 from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS, build_cache, file_digest
 from egomocap.metrics import align
 from egomocap.render.renderer import HEATMAP_SIGMA_CELLS
@@ -287,19 +287,23 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
     ``checkpoint``: the resumable state's file (default ``cache_dir/estimator_checkpoint.pt``).
     ``pose_mix``: share of the train chunks rendered with composed poses (:mod:`egomocap.render.pose_mix`).
     ``init_from``: a model file of an earlier run to start from (a fine-tuning: its network config
-    is used, and its CPU time counts in the total)."""
+    is used, or ``config`` where that only adds residual blocks (:func:`deepened`); its CPU time
+    counts in the total)."""
     bfloat16 = _use_bfloat16(precision)
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     out, cache_dir = Path(out), Path(cache_dir)
     camera = FisheyeCamera.from_file(calibration)
-    initial = None
+    initial = start = None
     if init_from:
-        initial = load_model(init_from)
+        initial = start = load_model(init_from)
         if config is not None and check_config(config) != initial.config:
-            raise ValueError(f"--config differs from the network of {init_from}, which a fine-tuning keeps")
-        config = initial.config
+            try:  # more blocks per stage: the network grows, starting as the one it grows from
+                start = deepened(initial, config)
+            except ValueError as err:
+                raise ValueError(f"--config against the network of {init_from}: {err}") from None
+        config = start.config
     train = build_cache(dataset, calibration, cache_dir, "train", looks=looks, seed=seed, jobs=jobs, progress=log,
                         renderer=renderer, pose_mix=pose_mix)
     if batch > len(train):
@@ -311,8 +315,8 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
     augment = Augmenter(camera, max_roll_deg, max_zoom, noise_seed=seed, partial_crops=partial_crops)
 
     model = EgoPoseNet(config)
-    if initial is not None:
-        model.load_state_dict(initial.state_dict())
+    if start is not None:
+        model.load_state_dict(start.state_dict())
     model = model.to(memory_format=torch.channels_last)
     decay = [p for n, p in model.named_parameters() if p.ndim > 1]
     no_decay = [p for n, p in model.named_parameters() if p.ndim <= 1]
@@ -333,6 +337,8 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         init_record = {"file": Path(init_from).name, "sha256": file_digest(init_from),
                        "steps": earlier.get("steps"), "cpu_seconds": earlier.get("cpu_seconds_total",
                                                                                  earlier.get("cpu_seconds"))}
+        if initial.config["blocks"] != model.config["blocks"]:
+            init_record["blocks"] = list(initial.config["blocks"])  # deepened from these
         run["init_from"] = init_record["sha256"]
     if resume and checkpoint_path.is_file():
         state = torch.load(checkpoint_path, weights_only=True)
@@ -463,7 +469,9 @@ def add_train_estimator_command(commands):
     parser.add_argument("--pose-mix", type=float, default=0.0,
                         help="share of the training chunks whose poses are composed from limbs of other clips "
                              "with the head turned (mesh renderer; default 0)")
-    parser.add_argument("--init-from", help="an estimator.pt of an earlier run to fine-tune (its network config)")
+    parser.add_argument("--init-from", help="an estimator.pt of an earlier run to fine-tune (its network config, "
+                                            "or --config with more blocks per stage: the added blocks start as "
+                                            "the identity)")
     parser.set_defaults(run=_run_train_estimator)
 
 

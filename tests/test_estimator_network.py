@@ -8,8 +8,8 @@ import torch
 from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
 from ego_pose_estimator.estimator import PoseEstimator, estimator_fps
-from ego_pose_estimator.network import (DEFAULT_CONFIG, EgoPoseNet, decode, fuse_batchnorm, parameter_count,
-                                        prepare_for_inference, state_dict_bytes)
+from ego_pose_estimator.network import (DEFAULT_CONFIG, EgoPoseNet, decode, deepened, fuse_batchnorm,
+                                        parameter_count, prepare_for_inference, state_dict_bytes)
 from ego_pose_estimator.output import EstimatorOutput
 from egomocap.dataset import egocentric_clip
 from data_files import CALIBRATIONS, WALK
@@ -86,6 +86,35 @@ def test_size_stays_small():
 def test_bad_config_is_rejected(config, problem):
     with pytest.raises(ValueError, match=problem):
         EgoPoseNet(config)
+
+
+def test_a_deepened_network_starts_as_the_one_it_grows_from(images):
+    torch.manual_seed(0)
+    model = EgoPoseNet()
+    for parameter in model.parameters():  # trained-looking weights: no residual branch at zero
+        parameter.data.add_(0.05 * torch.randn_like(parameter))
+    x = torch.from_numpy(PoseEstimator.from_network(model, CAMERA).preprocess(images)).permute(0, 3, 1, 2)
+    deeper = deepened(model.eval(), {"blocks": (1, 3, 3, 2)})
+    assert parameter_count(deeper) > parameter_count(model) and deeper.config["blocks"] == (1, 3, 3, 2)
+    with torch.no_grad():
+        (maps, distances), (deep_maps, deep_distances) = model(x), deeper.eval()(x)
+    assert maps.abs().max() > 0.1
+    torch.testing.assert_close(deep_maps, maps, rtol=0, atol=0)
+    torch.testing.assert_close(deep_distances, distances, rtol=0, atol=0)
+    # Training moves the added blocks away from the identity: their gradients are not zero.
+    deeper.train()
+    heatmaps, _ = deeper(x)
+    heatmaps.square().mean().backward()
+    assert deeper.stages[3][1].conv2[1].weight.grad.abs().max() > 0
+
+
+@pytest.mark.parametrize("config, problem", [
+    ({"blocks": (1, 1, 2, 1)}, r"blocks \[1, 1, 2, 1\] drop blocks of the network's \[1, 2, 2, 1\]"),
+    ({"blocks": (1, 2, 2, 1), "stem": 8}, "keeps everything but blocks; stem differ"),
+])
+def test_deepening_refuses_anything_but_added_blocks(config, problem):
+    with pytest.raises(ValueError, match=problem):
+        deepened(EgoPoseNet(), config)
 
 
 def test_decode_inverts_gaussian_heatmaps_of_a_real_clip(walk, camera):

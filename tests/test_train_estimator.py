@@ -250,6 +250,18 @@ def test_mesh_renders_train_and_label_the_drawn_body(tiny_dataset, tmp_path, cap
     assert meta["training"]["cpu_seconds_total"] == pytest.approx(
         meta["training"]["cpu_seconds"] + base["training"]["cpu_seconds"], abs=0.2)
     assert json.loads((tmp_path / "mix" / "train_cache.json").read_text())["pose_mix"] == 1.0
+    # A deeper network grown from that model; another width is refused, naming what differs.
+    deeper = tmp_path / "deeper"
+    grow = ["train-estimator", "--data", str(tiny_dataset), "--out", str(deeper), "--cache", str(tmp_path / "mix"),
+            "--steps", "1", "--batch", "4", "--looks", "1", "--threads", "2", "--jobs", "1", "--renderer", "mesh",
+            "--pose-mix", "1", "--init-from", str(tuned / "estimator.pt"), "--calibration", str(CALIBRATIONS["mo2cap2"])]
+    assert main(grow + ["--config", '{"blocks": [1, 3, 3, 2]}']) == 0
+    grown = json.loads((deeper / "estimator.json").read_text())
+    assert grown["config"]["blocks"] == [1, 3, 3, 2] and grown["parameters"] > meta["parameters"]
+    assert grown["training"]["init_from"]["blocks"] == [1, 2, 2, 1]
+    capsys.readouterr()
+    assert main(grow + ["--config", '{"widths": [32, 64, 128, 128]}']) == 2
+    assert "--config against the network of" in capsys.readouterr().err
     mixed = RenderCache.load(tmp_path / "mix", "train")
     assert mixed.images.shape == plain.shape and not np.array_equal(mixed.images, plain)
     assert "pose_mix" not in json.loads((tmp_path / "mix" / "val_cache.json").read_text())  # val: the mocap's own

@@ -207,6 +207,26 @@ class EgoPoseNet(nn.Module):
         return heatmaps, distances
 
 
+def deepened(model, config):
+    """A copy of ``model`` with more residual blocks per stage (``config``: the model's own, but
+    for ``blocks``, none fewer): the blocks it shares keep their weights, and each added block,
+    appended to its stage, starts with its residual branch's last BN at zero, i.e. as the
+    identity. So the deeper network computes exactly what ``model`` does and a fine-tuning
+    continues from there. ValueError naming what differs otherwise."""
+    grown = check_config(config)
+    old = model.config
+    differ = sorted(key for key in grown if key != "blocks" and grown[key] != old[key])
+    if differ:
+        raise ValueError(f"a deepened network keeps everything but blocks; {', '.join(differ)} differ")
+    if len(grown["blocks"]) != len(old["blocks"]) or any(n < o for n, o in zip(grown["blocks"], old["blocks"])):
+        raise ValueError(f"blocks {list(grown['blocks'])} drop blocks of the network's {list(old['blocks'])}")
+    deeper = EgoPoseNet(grown)
+    missing, unexpected = deeper.load_state_dict(model.state_dict(), strict=False)
+    added = {f"stages.{s}.{b}." for s, (n, o) in enumerate(zip(grown["blocks"], old["blocks"])) for b in range(o, n)}
+    assert not unexpected and all(any(k.startswith(p) for p in added) for k in missing), (missing, unexpected)
+    return deeper.train(model.training)
+
+
 def parameter_count(model):
     return sum(p.numel() for p in model.parameters())
 
