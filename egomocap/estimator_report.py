@@ -11,6 +11,11 @@ estimator carries to another lens: the bodies, motions and scenes are the same, 
 Writes ``OUT/ESTIMATOR.json`` (figures per calibration), ``OUT/ESTIMATOR.md`` (the table) and
 ``OUT/ESTIMATOR_val.png``: the same val frames in each calibration (a row each), ground-truth
 skeleton in green and the prediction in magenta.
+
+``--train-cache`` (the ``--cache`` of a ``train-estimator`` run) adds the same figures on a seeded
+sample of that run's own train renders: against val's, the gap between the poses, bodies and
+rooms a network has seen and those it has not (generalisation), and how far it fits the seen
+ones (capacity).
 """
 
 import argparse
@@ -22,7 +27,7 @@ import numpy as np
 
 from ego_msgs_py.skeleton import DRAW_EDGES
 from ego_pose_estimator.estimator import FLIP_TEST, load_estimator
-from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS, build_cache
+from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS, RenderCache, build_cache
 from egomocap.train_estimator import predict, validation_figures
 
 TILE = 384
@@ -55,11 +60,40 @@ def picture_row(cache, crop, uv_pred, indices, caption):
     return np.concatenate([band, row], axis=0)
 
 
-def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictures=6, progress=print,
-                     renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST):
-    """Figures and pictures of ``model`` on the val split rendered with each of ``calibrations``."""
+def train_cache_calibration(train_cache, calibrations):
+    """The one of ``calibrations`` that the train renders in ``train_cache`` were drawn with;
+    ValueError naming the folder otherwise."""
+    record = Path(train_cache) / "train_cache.json"
+    if not record.is_file():
+        raise ValueError(f"--train-cache {train_cache}: no train renders (train_cache.json) of train-estimator")
+    rendered_with = json.loads(record.read_text())["calibration"]
+    matching = [c for c in calibrations if Path(c).name == rendered_with]
+    if not matching:
+        raise ValueError(f"--train-cache {train_cache}: rendered with {rendered_with}, which is not among the "
+                         f"calibrations ({', '.join(Path(c).name for c in calibrations)})")
+    return matching[0]
+
+
+def train_render_figures(model, train_cache, calibration, frames, flip_test=FLIP_TEST, seed=1):
+    """The validation figures of ``model`` on ``frames`` train renders of a train-estimator cache
+    (drawn with ``calibration``), sampled with ``seed``."""
     from ego_msgs_py.fisheye import FisheyeCamera
 
+    cache = RenderCache.load(train_cache, "train")
+    indices = np.sort(np.random.default_rng(seed).choice(len(cache), min(frames, len(cache)), replace=False))
+    estimator = load_estimator(model, FisheyeCamera.from_file(calibration), flip_test=flip_test)
+    local, uv, confidence = predict(estimator, cache, indices)
+    figures = validation_figures(local, uv, cache.labels, indices, estimator.crop, confidence)
+    return {"cache": str(train_cache), "calibration": Path(calibration).name, **figures}
+
+
+def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictures=6, progress=print,
+                     renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, train_cache=None, train_frames=1440):
+    """Figures and pictures of ``model`` on the val split rendered with each of ``calibrations``
+    (and with ``train_cache``, on ``train_frames`` of those train renders: :func:`train_render_figures`)."""
+    from ego_msgs_py.fisheye import FisheyeCamera
+
+    train_calibration = train_cache_calibration(train_cache, calibrations) if train_cache is not None else None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     report, rows = {"model": str(model), "split": "val", "renderer": renderer, "flip_test": flip_test,
@@ -85,6 +119,8 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
                                 f"{name}: 2D {figures['error_2d_px']:.0f} px, PCK@5% {figures['pck_5_percent']:.0%}, "
                                 f"MPJPE {figures['mpjpe_mm']:.0f} mm, PA-MPJPE {figures['pa_mpjpe_mm']:.0f} mm "
                                 "(green: truth, magenta: estimate)"))
+    if train_cache is not None:
+        report["train_renders"] = train_render_figures(model, train_cache, train_calibration, train_frames, flip_test)
     cv2.imwrite(str(out / "ESTIMATOR_val.png"), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
     (out / "ESTIMATOR.json").write_text(json.dumps(report, indent=2))
     lines = [f"Estimator `{Path(str(model)).name}`{' with the flip test' if flip_test else ''} on the val split "
@@ -102,6 +138,10 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
         cells = [figures["confidence_rank_correlation"][g] for g in groups]
         lines.append(f"| {name} | " + " | ".join(
             " / ".join("–" if v is None else f"{v:+.2f}" for v in (c["error_2d"], c["error_3d"])) for c in cells) + " |")
+    if train_cache is not None:
+        seen = report["train_renders"]
+        lines += ["", f"On {seen['frames']} of its own train renders ({seen['cache']}, {seen['calibration']}): "
+                  + ", ".join(f"{label} {fmt.format(seen[key])}" for key, label, fmt in TABLE_KEYS[:4])]
     (out / "ESTIMATOR.md").write_text("\n".join(lines) + "\n")
     return report
 
@@ -120,6 +160,9 @@ def add_estimator_report_command(commands):
                         help="val renders: anny meshes (the shipped model's training data) or capsule bodies")
     parser.add_argument("--flip-test", action=argparse.BooleanOptionalAction, default=FLIP_TEST,
                         help="also run each frame mirrored and average (the estimator node's flip_test; default off)")
+    parser.add_argument("--train-cache", help="the --cache of a train-estimator run: also the figures on a sample "
+                                              "of its train renders (seen against unseen poses)")
+    parser.add_argument("--train-frames", type=int, default=1440, help="train renders sampled (default 1440)")
     parser.set_defaults(run=_run_estimator_report)
 
 
@@ -130,6 +173,8 @@ def _run_estimator_report(args):
     for calibration in calibrations:
         if not Path(calibration).is_file():
             raise ValueError(f"calibration {calibration}: no such file")
+    if args.train_frames < 1:
+        raise ValueError("--train-frames must be at least 1")
     estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs, renderer=args.renderer,
-                     flip_test=args.flip_test)
+                     flip_test=args.flip_test, train_cache=args.train_cache, train_frames=args.train_frames)
     print((Path(args.out) / "ESTIMATOR.md").read_text(), end="")

@@ -155,8 +155,17 @@ def test_short_training_run_writes_a_loadable_model_and_resumes(tiny_dataset, tm
     # The report of that model on the val renders of both calibrations.
     report = tmp_path / "report"
     assert main(["estimator-report", "--data", str(tiny_dataset), "--model", str(out / "estimator.pt"),
-                 "--out", str(report), "--cache", str(cache), "--jobs", "1",
+                 "--out", str(report), "--cache", str(cache), "--jobs", "1", "--train-cache", str(cache),
+                 "--train-frames", "5",
                  "--calibration", str(CALIBRATIONS["mo2cap2"]), str(CALIBRATIONS["egowholemocap"])]) == 0
+    seen = json.loads((report / "ESTIMATOR.json").read_text())["train_renders"]
+    assert seen["frames"] == 5 and seen["calibration"] == "mo2cap2_rig_fisheye.json" and seen["mpjpe_mm"] > 0
+    assert "On 5 of its own train renders" in (report / "ESTIMATOR.md").read_text()
+    capsys.readouterr()
+    assert main(["estimator-report", "--data", str(tiny_dataset), "--model", str(out / "estimator.pt"),
+                 "--out", str(report), "--cache", str(cache), "--jobs", "1", "--train-cache", str(cache),
+                 "--calibration", str(CALIBRATIONS["egowholemocap"])]) == 2
+    assert "rendered with mo2cap2_rig_fisheye.json, which is not among the calibrations" in capsys.readouterr().err
     figures = json.loads((report / "ESTIMATOR.json").read_text())["calibrations"]
     assert list(figures) == ["mo2cap2_rig_fisheye", "egowholemocap_rig_01_12_fisheye"]
     assert all(f["frames"] == 12 and 0 <= f["pck_5_percent"] <= 1 for f in figures.values())
