@@ -106,6 +106,9 @@ def test_a_deepened_network_starts_as_the_one_it_grows_from(images):
     heatmaps, _ = deeper(x)
     heatmaps.square().mean().backward()
     assert deeper.stages[3][1].conv2[1].weight.grad.abs().max() > 0
+    # The config given replaces the model's own entries, not the defaults'.
+    narrow = EgoPoseNet({"widths": (16, 32, 64, 128), "decoder": (64, 32, 16)})
+    assert deepened(narrow, {"blocks": (1, 2, 3, 1)}).config["widths"] == (16, 32, 64, 128)
 
 
 @pytest.mark.parametrize("config, problem", [

@@ -208,12 +208,12 @@ class EgoPoseNet(nn.Module):
 
 
 def deepened(model, config):
-    """A copy of ``model`` with more residual blocks per stage (``config``: the model's own, but
-    for ``blocks``, none fewer): the blocks it shares keep their weights, and each added block,
-    appended to its stage, starts with its residual branch's last BN at zero, i.e. as the
-    identity. So the deeper network computes exactly what ``model`` does and a fine-tuning
-    continues from there. ValueError naming what differs otherwise."""
-    grown = check_config(config)
+    """A copy of ``model`` with more residual blocks per stage (``config``: entries replacing the
+    model's own, of which only ``blocks`` may differ, none fewer): the blocks it shares keep their
+    weights, and each added block, appended to its stage, starts with its residual branch's last
+    BN at zero, i.e. as the identity. So the deeper network computes exactly what ``model`` does
+    and a fine-tuning continues from there. ValueError naming what differs otherwise."""
+    grown = check_config({**model.config, **config})
     old = model.config
     differ = sorted(key for key in grown if key != "blocks" and grown[key] != old[key])
     if differ:
