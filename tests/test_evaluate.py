@@ -111,6 +111,22 @@ def test_shipped_estimator_is_the_default_and_sees_the_rendered_frames(tmp_path)
     # guess (the renderer's mean pose in every frame) is 146 mm off.
     assert report["methods"]["slam"]["pa_mpjpe_mm"] < 110
     assert report["methods"]["ours"]["global_mpjpe_mm"] < report["methods"]["slam"]["global_mpjpe_mm"]
+    assert report["flip_test"] is False
+
+    # The node's flip test: each frame also run mirrored, so other estimates of the same frames.
+    flipped = tmp_path / "FLIPPED.json"
+    assert main(["eval", "--mocap", str(WALK), "--out", str(flipped), "--max-frames", "30", "--jobs", "1",
+                 "--calibration", str(CALIBRATIONS["mo2cap2"]), "--methods", "slam", "--flip-test"]) == 0
+    flip_report = json.loads(flipped.read_text())
+    assert flip_report["flip_test"] is True and "shipped with the flip test" in flipped.with_suffix(".md").read_text()
+    assert flip_report["methods"]["slam"] != report["methods"]["slam"]
+    assert flip_report["methods"]["slam"]["pa_mpjpe_mm"] < 110
+
+
+def test_the_flip_test_needs_a_network(tmp_path, capsys):
+    assert main(["eval", "--mocap", str(WALK), "--out", str(tmp_path / "R.json"), "--estimator", "oracle",
+                 "--flip-test"]) == 2
+    assert "the oracle estimator has none" in capsys.readouterr().err
 
 
 def test_mesh_clips_take_the_drawn_body_as_truth_and_its_head_camera_for_slam():
