@@ -102,6 +102,40 @@ def test_ctrl_c_while_a_node_starts_is_a_clean_stop_after_it_is_built(processes,
     assert "Traceback" not in processes.output(proc)
 
 
+FAILING_TAKE_NODE = """
+import os, signal, sys
+from rclpy.node import Node
+from ego_msgs_py.node_support import run_node
+
+class FailingTake(Node):
+    def __init__(self):
+        super().__init__("failing_take")
+        self.create_timer(0.05, self.tick)
+
+    def tick(self):
+        if sys.argv[1] == "stopped":
+            os.kill(os.getpid(), signal.SIGTERM)  # the stop lands while rclpy takes a message
+        raise RuntimeError("Unable to convert call argument '0' to Python object")
+
+sys.exit(run_node(FailingTake))
+"""
+
+
+@pytest.mark.parametrize("case", ["stopped", "not stopped"])
+def test_an_error_in_the_spin_is_a_clean_stop_only_when_a_signal_stopped_the_node(processes, tmp_path, case):
+    """A SIGINT that lands while rclpy converts a taken message surfaces as pybind11's
+    RuntimeError: with a stop under way it ended a restarted estimator with a traceback; the same
+    error without a stop must still end the node with it."""
+    script = tmp_path / "failing_take.py"
+    script.write_text(FAILING_TAKE_NODE)
+    proc = processes.python(script, case)
+    status = proc.wait(30)
+    if case == "stopped":
+        assert status == 0 and "Traceback" not in processes.output(proc), processes.output(proc)
+    else:
+        assert status != 0 and "Unable to convert call argument" in processes.output(proc)
+
+
 SLOW_IMPORTING_NODE = """
 import os, signal, time
 print("importing", flush=True)

@@ -112,11 +112,28 @@ def run_node(node_class, args=None):
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A SIGINT or SIGTERM landing while rclpy converts a taken message surfaced as pybind11's
+        # "Unable to convert call argument" (an estimator stopped mid-stream, 1 in 3 suites): a
+        # clean stop once rclpy's handler has shut the context down; anything else is an error.
+        if not _context_shut_down(rclpy):
+            raise
     finally:
         _ignore_further_ctrl_c()
         node.destroy_node()
         shut_down(rclpy)
     return 0
+
+
+def _context_shut_down(rclpy, timeout_s=2.0):
+    """Whether rclpy's context is (or within ``timeout_s`` becomes) shut down: rclpy's signal
+    handler does it from its own thread, so it may trail the exception a signal caused."""
+    deadline = time.monotonic() + timeout_s
+    while rclpy.ok():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def _ignore_further_ctrl_c():
