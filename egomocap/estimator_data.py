@@ -4,7 +4,10 @@
 as the 256x256 network crop with :class:`~egomocap.render.FisheyeRenderer`, ``looks`` times
 with different bodies and scenes, and keeps them in a cache folder:
 
-- ``<split>_images.npy``: (N, 256, 256, 3) uint8 RGB, read memory-mapped;
+- ``<split>_images.npy``: (N, 256, 256, 3) uint8 RGB, read memory-mapped; or, for a cache made
+  with ``image_format="jpeg"`` (train-estimator's train split), ``<split>_images.jpeg`` (the
+  frames as JPEG files end to end, read memory-mapped and decoded per batch: :class:`JpegImages`)
+  beside ``<split>_image_offsets.npy``;
 - ``<split>_labels.npz``: ``joints_2d`` (N, 15, 2) fisheye pixels, ``distances`` (N, 15) metres,
   ``local`` (N, 15, 3) camera-frame metres, ``visible`` and ``in_circle`` (N, 15) bools,
   ``clip`` (N,) index into ``clips``, ``frame`` (N,) frame index in the clip;
@@ -28,6 +31,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from egomocap.render.cli import frame_rng, load_sequence, sequence_look
@@ -40,6 +44,11 @@ LABEL_KEYS = ("joints_2d", "distances", "local", "visible", "in_circle", "clip",
 # to reproduce the first, capsule-trained estimator (git history).
 RENDERERS = ("capsules", "mesh")
 DEFAULT_RENDERER = "mesh"
+# A look of the train split is about 28k frames, 5.6 GB as raw pixels: as JPEG at quality 95 a
+# frame takes 18 KB rather than 196 KB (43 dB PSNR on the mesh renders, 0.4 ms to decode), so ten
+# looks fit on these machines' disk and in their page cache rather than three.
+IMAGE_FORMATS = ("npy", "jpeg")
+JPEG_QUALITY = 95
 
 
 def file_digest(path):
@@ -176,8 +185,49 @@ def _chunk_tasks(kind, calibration, clips, looks, chunk, seed, pose_mix=0.0, fir
     return tasks
 
 
+class JpegImages:
+    """(N, 256, 256, 3) uint8 RGB frames kept as JPEG files end to end in one memory-mapped file;
+    indexing decodes: an int gives one frame, a slice or an index array the frames stacked."""
+
+    def __init__(self, data, offsets):
+        self.data, self.offsets = data, offsets
+
+    @classmethod
+    def load(cls, path):
+        path = Path(path)
+        return cls(np.memmap(path, dtype=np.uint8, mode="r"), np.load(_offsets_path(path)))
+
+    def __len__(self):
+        return len(self.offsets) - 1
+
+    @property
+    def shape(self):
+        return (len(self), 256, 256, 3)
+
+    def encoded(self, index):
+        return self.data[self.offsets[index]:self.offsets[index + 1]]
+
+    def _decode(self, index, out):
+        out[...] = cv2.imdecode(self.encoded(index), cv2.IMREAD_COLOR)[..., ::-1]  # stored BGR, as cv2 encodes
+
+    def __getitem__(self, key):
+        if isinstance(key, (int, np.integer)):
+            out = np.empty(self.shape[1:], np.uint8)
+            self._decode(range(len(self))[key], out)
+            return out
+        indices = np.arange(len(self))[key]
+        out = np.empty((len(indices),) + self.shape[1:], np.uint8)
+        for row, index in enumerate(indices):
+            self._decode(index, out[row])
+        return out
+
+    def __array__(self, dtype=None, copy=None):
+        return self[:] if dtype is None else self[:].astype(dtype)
+
+
 class RenderCache:
-    """One split's cached renders: ``images`` (memory-mapped) and the label arrays."""
+    """One split's cached renders: ``images`` (memory-mapped raw pixels, or :class:`JpegImages`)
+    and the label arrays."""
 
     def __init__(self, images, labels, clips):
         self.images, self.labels, self.clips = images, labels, clips
@@ -191,20 +241,89 @@ class RenderCache:
         with np.load(cache_dir / f"{split}_labels.npz") as data:
             labels = {key: data[key] for key in LABEL_KEYS}
             clips = [str(c) for c in data["clips"]]
-        images = np.load(cache_dir / f"{split}_images.npy", mmap_mode="r")
+        record_path = cache_dir / f"{split}_cache.json"
+        image_format = json.loads(record_path.read_text()).get("image_format", "npy") if record_path.is_file() else "npy"
+        if image_format == "jpeg":
+            images = JpegImages.load(cache_dir / f"{split}_images.jpeg")
+        else:
+            images = np.load(cache_dir / f"{split}_images.npy", mmap_mode="r")
+        if len(images) != len(labels["frame"]):
+            raise ValueError(f"{cache_dir}: {len(images)} {split} images against {len(labels['frame'])} labels "
+                             f"(an interrupted write): delete the folder's {split}_* files to render them anew")
         return cls(images, labels, clips)
 
 
+class _NpyWriter:
+    """Raw frames into a memory-mapped .npy of ``total`` frames."""
+
+    def __init__(self, path, total):
+        self.path, self.written = path, 0
+        self.images = np.lib.format.open_memmap(path, mode="w+", dtype=np.uint8, shape=(total, 256, 256, 3))
+
+    def add(self, images):
+        self.images[self.written:self.written + len(images)] = images
+        self.written += len(images)
+
+    def keep(self, images):
+        for begin in range(0, len(images), 4096):
+            self.add(images[begin:begin + 4096])
+
+    def close(self):
+        self.images.flush()
+        del self.images
+
+
+class _JpegWriter:
+    """Frames as JPEG files end to end (:class:`JpegImages`); kept JPEG frames are copied as they are."""
+
+    def __init__(self, path, quality):
+        self.path, self.quality = path, quality
+        self.file, self.offsets = open(path, "wb"), [0]
+
+    def _append(self, encoded):
+        self.file.write(encoded)
+        self.offsets.append(self.offsets[-1] + len(encoded))
+
+    def add(self, images):
+        for image in images:
+            ok, encoded = cv2.imencode(".jpg", np.ascontiguousarray(image[..., ::-1]),
+                                       [cv2.IMWRITE_JPEG_QUALITY, self.quality])
+            if not ok:
+                raise RuntimeError(f"{self.path}: JPEG encoding failed")
+            self._append(encoded.tobytes())
+
+    def keep(self, images):
+        if isinstance(images, JpegImages):  # re-encoding would lose quality: the same bytes, as a fresh render has
+            for index in range(len(images)):
+                self._append(images.encoded(index).tobytes())
+        else:
+            for begin in range(0, len(images), 4096):
+                self.add(images[begin:begin + 4096])
+
+    def close(self):
+        self.file.close()
+        np.save(_offsets_path(self.path), np.asarray(self.offsets, dtype=np.int64))
+
+
+def _offsets_path(images_path):
+    """``<split>_image_offsets[.partial].npy`` beside ``<split>_images[.partial].jpeg``."""
+    return images_path.with_name(images_path.name.replace("_images", "_image_offsets").replace(".jpeg", ".npy"))
+
+
 def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, seed=0, jobs=2, progress=print,
-                renderer=DEFAULT_RENDERER, pose_mix=0.0):
+                renderer=DEFAULT_RENDERER, pose_mix=0.0, image_format="npy"):
     """Render (or reuse) the cache of ``split`` with ``renderer`` (RENDERERS); returns the :class:`RenderCache`.
-    ``pose_mix``: the share of chunks whose poses are composed from the split's other clips (mesh only)."""
+    ``pose_mix``: the share of chunks whose poses are composed from the split's other clips (mesh only).
+    ``image_format`` (IMAGE_FORMATS): raw pixels, or JPEG at JPEG_QUALITY; a raw cache of the same
+    renders is kept (encoded) rather than rendered again."""
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, got {renderer!r}")
     if not 0.0 <= pose_mix <= 1.0:
         raise ValueError(f"pose_mix must be a share between 0 and 1, got {pose_mix}")
     if pose_mix and renderer != "mesh":
         raise ValueError("pose_mix composes anny poses: it needs renderer 'mesh'")
+    if image_format not in IMAGE_FORMATS:
+        raise ValueError(f"image_format must be one of {', '.join(IMAGE_FORMATS)}, got {image_format!r}")
     manifest, clips = split_clips(dataset_dir, split)
     cache_dir = Path(cache_dir)
     record = {"version": CACHE_VERSION, "renderer": renderer, "split": split, "looks": looks, "chunk": chunk,
@@ -214,6 +333,8 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
               "clips": [name for name, _ in clips]}
     if pose_mix:  # only then: caches made before pose mixing existed stay valid
         record["pose_mix"] = pose_mix
+    if image_format == "jpeg":  # likewise
+        record.update(image_format="jpeg", jpeg_quality=JPEG_QUALITY)
     record_path = cache_dir / f"{split}_cache.json"
     done = None
     if record_path.is_file():
@@ -224,6 +345,65 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
         if done and {k: v for k, v in done.items() if k != "frames"} == record:
             progress(f"{split}: reusing {done['frames']} cached renders in {cache_dir}")
             return RenderCache.load(cache_dir, split)
+    # Looks are rendered one after another, each from its own seed, so a cache of fewer looks made
+    # from the same inputs is the start of this one: only the missing looks are rendered. Raw
+    # frames are kept in either format; JPEG frames only as JPEG of the same quality (decoding
+    # them would not give the raw frames back).
+    kept = None
+    image_keys = ("image_format", "jpeg_quality")
+    renders = {k: v for k, v in record.items() if k not in ("looks",) + image_keys}
+    if done and {k: v for k, v in done.items() if k not in ("frames", "looks") + image_keys} == renders \
+            and done["looks"] <= looks and (done.get("image_format", "npy") == "npy"
+                                            or all(done.get(k) == record.get(k) for k in image_keys)):
+        kept = RenderCache.load(cache_dir, split)
+        progress(f"{split}: keeping the {len(kept)} cached renders of {done['looks']} looks"
+                 + (f" (stored as JPEG, quality {JPEG_QUALITY})" if image_format == "jpeg"
+                    and done.get("image_format", "npy") == "npy" else "")
+                 + (f", rendering looks {done['looks'] + 1}-{looks}" if done["looks"] < looks else ""))
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix,
+                         first_look=done["looks"] if kept is not None else 0)
+    total = sum(task[6] - task[5] for task in tasks) + (len(kept) if kept is not None else 0)
+    # Written beside and renamed when complete, so that a reader of the old cache keeps its file.
+    if image_format == "jpeg":
+        images = _JpegWriter(cache_dir / f"{split}_images.partial.jpeg", JPEG_QUALITY)
+    else:
+        images = _NpyWriter(cache_dir / f"{split}_images.partial.npy", total)
+    labels = {key: [] for key in LABEL_KEYS}
+    if kept is not None:
+        images.keep(kept.images)
+        for key in LABEL_KEYS:
+            labels[key].append(kept.labels[key])
+        del kept
+    written = first_new = total - sum(task[6] - task[5] for task in tasks)
+    start_time = time.perf_counter()
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_one_thread) if jobs > 1 else None
+    try:
+        results = pool.map(_render_chunk, tasks, chunksize=4) if pool else map(_render_chunk, tasks)
+        for count, (chunk_images, chunk_labels) in enumerate(results, 1):
+            images.add(chunk_images)
+            written += len(chunk_images)
+            for key in LABEL_KEYS:
+                labels[key].append(chunk_labels[key])
+            if count % 40 == 0 or count == len(tasks):
+                rate = (written - first_new) / (time.perf_counter() - start_time)
+                progress(f"{split}: rendered {written}/{total} frames ({rate:.1f} frames/s, "
+                         f"{(total - written) / rate / 60:.1f} min left)")
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    images.close()
+    if image_format == "jpeg":
+        os.replace(_offsets_path(images.path), cache_dir / f"{split}_image_offsets.npy")
+    os.replace(images.path, cache_dir / f"{split}_images.{image_format}")
+    np.savez(cache_dir / f"{split}_labels.npz", clips=np.array([name for name, _ in clips]),
+             **{key: np.concatenate(value) for key, value in labels.items()})
+    record_path.write_text(json.dumps({**record, "frames": total}, indent=1))
+    # The other format's frames, now stale (a raw cache converted: most of the disk it took)
+    for stale in ([f"{split}_images.npy"] if image_format == "jpeg" else
+                  [f"{split}_images.jpeg", f"{split}_image_offsets.npy"]):
+        (cache_dir / stale).unlink(missing_ok=True)
+    return RenderCache.load(cache_dir, split)
     # Looks are rendered one after another, each from its own seed, so a cache of fewer looks made
     # from the same inputs is the start of this one: only the missing looks are rendered.
     kept = None

@@ -2,7 +2,7 @@
 
 Data: every frame of the train split's sequences (an `egomocap dataset` folder) rendered as the
 256x256 network crop, ``--looks`` times with different bodies and scenes per 1 s chunk
-(:mod:`egomocap.estimator_data`, cached once); validation on the val split's renders (other CMU
+(:mod:`egomocap.estimator_data`, cached once, as JPEG unless ``--train-images npy``); validation on the val split's renders (other CMU
 subjects, one look), every ``--val-every`` steps and at the end.
 
 Augmentation, on each batch in torch (cheap next to the network):
@@ -49,7 +49,7 @@ from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
 from ego_pose_estimator.estimator import PoseEstimator
 from ego_pose_estimator.network import (NORM_MEAN, NORM_STD, EgoPoseNet, check_config, deepened, load_model,
                                         parameter_count, save_model)
-from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS, build_cache, file_digest
+from egomocap.estimator_data import DEFAULT_RENDERER, IMAGE_FORMATS, RENDERERS, build_cache, file_digest
 from egomocap.metrics import align
 from egomocap.render.renderer import HEATMAP_SIGMA_CELLS
 from egomocap.train_prior import git_commit
@@ -282,13 +282,15 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
                     warmup=300, distance_weight=20.0, looks=2, max_roll_deg=12.0, max_zoom=0.08, val_every=1000,
                     val_stride=2, checkpoint_every=500, seed=0, threads=2, jobs=2, resume=False, config=None,
                     renderer=DEFAULT_RENDERER, precision="auto", partial_crops=0.1, checkpoint=None, pose_mix=0.0,
-                    init_from=None, log=print):
+                    init_from=None, train_images="jpeg", log=print):
     """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``).
     ``checkpoint``: the resumable state's file (default ``cache_dir/estimator_checkpoint.pt``).
     ``pose_mix``: share of the train chunks rendered with composed poses (:mod:`egomocap.render.pose_mix`).
     ``init_from``: a model file of an earlier run to start from (a fine-tuning: its network config
     is used, or ``config`` where that only adds residual blocks (:func:`deepened`); its CPU time
-    counts in the total)."""
+    counts in the total).
+    ``train_images``: how the train renders are stored (:data:`~egomocap.estimator_data.IMAGE_FORMATS`;
+    JPEG so that many looks fit; the val renders stay raw, as the estimator report's)."""
     bfloat16 = _use_bfloat16(precision)
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
@@ -305,7 +307,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
                 raise ValueError(f"--config against the network of {init_from}: {err}") from None
         config = start.config
     train = build_cache(dataset, calibration, cache_dir, "train", looks=looks, seed=seed, jobs=jobs, progress=log,
-                        renderer=renderer, pose_mix=pose_mix)
+                        renderer=renderer, pose_mix=pose_mix, image_format=train_images)
     if batch > len(train):
         raise ValueError(f"batch {batch} is larger than the {len(train)} train renders of {dataset}: "
                          f"pass a smaller --batch")
@@ -417,6 +419,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
             "dataset_manifest_sha256": file_digest(Path(dataset) / "manifest.json"),
             "train_clips": train.clips, "val_clips": val.clips,
             "train_renders": len(train), "val_frames": len(val_indices), "looks": looks, "renderer": renderer,
+            "train_images": train_images,
             "calibration": Path(calibration).name, "calibration_sha256": file_digest(calibration),
             "mocap_sources": sorted({c["source"] for c in dataset_manifest["clips"] if c["split"] in ("train", "val")}),
         },
@@ -472,6 +475,9 @@ def add_train_estimator_command(commands):
     parser.add_argument("--init-from", help="an estimator.pt of an earlier run to fine-tune (its network config, "
                                             "or --config with more blocks per stage: the added blocks start as "
                                             "the identity)")
+    parser.add_argument("--train-images", choices=IMAGE_FORMATS, default="jpeg",
+                        help="how the train renders are cached: JPEG at quality 95 (default; a tenth of the disk, "
+                             "so more looks fit) or raw pixels (npy; an npy cache is kept and encoded)")
     parser.set_defaults(run=_run_train_estimator)
 
 
@@ -499,7 +505,7 @@ def _run_train_estimator(args):
                                val_every=args.val_every, seed=args.seed, threads=args.threads, jobs=args.jobs,
                                resume=args.resume, config=config, renderer=args.renderer,
                                precision=args.precision, partial_crops=args.partial_crops, checkpoint=args.checkpoint,
-                               pose_mix=args.pose_mix, init_from=args.init_from)
+                               pose_mix=args.pose_mix, init_from=args.init_from, train_images=args.train_images)
     v = metadata["validation"]
     print(json.dumps({"out": str(Path(args.out) / "estimator.pt"), "file_bytes": metadata["file_bytes"],
                       "seconds": metadata["training"]["seconds"], "error_2d_px": round(v["error_2d_px"], 2),

@@ -15,7 +15,7 @@ from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_INDEX
 from egomocap.cli import main
 from egomocap.dataset import build_dataset
-from egomocap.estimator_data import RenderCache, build_cache
+from egomocap.estimator_data import JpegImages, RenderCache, build_cache
 from egomocap.train_estimator import Augmenter, validation_figures
 
 from data_files import CALIBRATIONS, REPO_MOCAP
@@ -222,6 +222,45 @@ def test_more_looks_extend_a_cache_to_what_a_fresh_render_gives(tiny_dataset, tm
     build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "grown", "val", looks=2, jobs=1,
                 progress=logs.append)
     assert "reusing 24 cached renders" in logs[-1]
+
+
+def test_a_jpeg_cache_keeps_the_renders_in_a_fraction_of_the_disk(tiny_dataset, tmp_path):
+    """JPEG frames decode close to the raw renders; a raw cache is kept (encoded) when asked for
+    JPEG with more looks, giving what a fresh JPEG render gives, and its raw file is removed; JPEG
+    frames are kept byte for byte; a raw cache asked of a JPEG one is rendered anew."""
+    logs = []
+    raw = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "raw", "val", jobs=1, progress=logs.append)
+    raw_images = np.array(raw.images)
+    fresh = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "fresh", "val", looks=2, jobs=1,
+                        progress=logs.append, image_format="jpeg")
+    assert isinstance(fresh.images, JpegImages) and fresh.images.shape == (24, 256, 256, 3) and len(fresh) == 24
+    decoded = fresh.images[:12]
+    assert decoded.dtype == np.uint8 and np.abs(decoded.astype(int) - raw_images).mean() < 2.0
+    assert np.array_equal(fresh.images[3], decoded[3]) and np.array_equal(fresh.images[-1], fresh.images[[23]][0])
+    assert np.array_equal(fresh.images[np.array([5, 1])], decoded[[5, 1]])
+    assert (tmp_path / "fresh" / "val_images.jpeg").stat().st_size < raw_images.nbytes  # two looks in less than one
+    for key in fresh.labels:
+        assert np.array_equal(fresh.labels[key][:12], raw.labels[key]), key
+
+    converted = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "raw", "val", looks=2, jobs=1,
+                            progress=logs.append, image_format="jpeg")
+    assert "keeping the 12 cached renders of 1 looks (stored as JPEG, quality 95), rendering looks 2-2" in logs[-2]
+    assert not (tmp_path / "raw" / "val_images.npy").exists()
+    assert np.array_equal((tmp_path / "raw" / "val_images.jpeg").read_bytes(),
+                          (tmp_path / "fresh" / "val_images.jpeg").read_bytes())
+    assert np.array_equal(np.asarray(converted.images), np.asarray(fresh.images))
+    grown = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "fresh", "val", looks=3, jobs=1,
+                        progress=logs.append, image_format="jpeg")
+    assert "keeping the 24 cached renders of 2 looks, rendering looks 3-3" in logs[-2]
+    assert np.array_equal(grown.images[:24], np.asarray(fresh.images))
+    assert build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "fresh", "val", looks=3, jobs=1,
+                       progress=logs.append, image_format="jpeg") is not None and "reusing 36" in logs[-1]
+    again_raw = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "fresh", "val", jobs=1,
+                            progress=logs.append)
+    assert not any("keeping" in line for line in logs[-3:]) and np.array_equal(np.asarray(again_raw.images), raw_images)
+    assert not (tmp_path / "fresh" / "val_images.jpeg").exists()
+    with pytest.raises(ValueError, match="image_format must be one of npy, jpeg"):
+        build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "png", "val", jobs=1, image_format="png")
 
 
 def test_mesh_renders_train_and_label_the_drawn_body(tiny_dataset, tmp_path, capsys):
