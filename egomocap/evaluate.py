@@ -31,12 +31,13 @@ from pathlib import Path
 import numpy as np
 
 import ego_global_optimizer
+from ego_global_optimizer.priors import WINDOW
 from ego_msgs_py.transforms import apply_transform
 from ego_pose_estimator.estimator import FLIP_TEST
 from egomocap.dataset import FPS, SPLITS, egocentric_clip, slam_seed, split_of
 from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS
 from egomocap.headcam import HeadCamera
-from egomocap.metrics import GLOBAL_WINDOW, globally_aligned, pose_metrics
+from egomocap.metrics import GLOBAL_WINDOW, error_persistence, globally_aligned, pose_metrics
 from egomocap.slam_sim import SlamNoise, simulate_slam
 
 MODELS = Path(ego_global_optimizer.__file__).parent / "models"
@@ -467,6 +468,15 @@ def clip_metrics(prediction, inputs):
 _INPUTS = {}  # per process: the inputs of clips seen already (tuning evaluates them many times)
 
 
+def estimator_error(inputs):
+    """The estimator's local (camera-frame) error on one clip: its MPJPE and how much of its
+    squared error persists over each optimiser segment (:func:`~egomocap.metrics.error_persistence`)."""
+    squared, persistent = error_persistence(inputs.local_init, inputs.gt_local, WINDOW)
+    mpjpe = 1000.0 * float(np.linalg.norm(inputs.local_init - inputs.gt_local, axis=-1).mean())
+    return {"frames": len(inputs.gt_local), "mpjpe_mm": mpjpe, "squared_error_m2": squared,
+            "persistent_squared_error_m2": persistent}
+
+
 def _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test):
     key = (path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test)
     if key not in _INPUTS:
@@ -491,6 +501,7 @@ def _evaluate_clips_job(job):
         inputs = _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test)
         if inputs is None:
             continue
+        error = estimator_error(inputs)
         for results, settings in zip(per_candidate, candidates):
             predictions, metrics, timings, scored, scales, done = {}, {}, {}, {}, {}, {}
             for method in methods:
@@ -504,6 +515,7 @@ def _evaluate_clips_job(job):
             result = {"name": inputs.name, "path": path, "split": inputs.split, "frames": len(inputs.gt_global),
                       "metrics": metrics, "frames_scored": scored, "timings": timings, "final_scale": scales,
                       "estimator_ms_per_frame": inputs.estimator_ms_per_frame,
+                      "estimator_error": error,
                       "slam_tracked_fraction": float(np.isfinite(inputs.slam).all(axis=(1, 2)).mean())}
             if keep:
                 result["predictions"], result["gt_global"] = predictions, inputs.gt_global.astype(np.float32)
@@ -583,6 +595,13 @@ def build_report(results, methods, calibration, estimator, settings, seed, slam_
             "estimator_ms_per_frame": float(np.average([r["estimator_ms_per_frame"] for r in results],
                                                        weights=[r["frames"] for r in results])),
         },
+        # What limits the optimiser's gain: an error that persists over a segment looks like a pose.
+        "estimator_local_error": {
+            "mpjpe_mm": float(np.average([r["estimator_error"]["mpjpe_mm"] for r in results],
+                                         weights=[r["frames"] for r in results])),
+            "persistent_share": sum(r["estimator_error"]["persistent_squared_error_m2"] for r in results)
+            / sum(r["estimator_error"]["squared_error_m2"] for r in results),
+            "segment_frames": WINDOW},
         "settings": asdict(settings),
         "seed": seed,
         "slam_scale": slam_scale,
@@ -625,6 +644,11 @@ def markdown_table(report):
         lines += ["", "Ours against +SLAM: " + ", ".join(
             f"{key.replace('_mm_s2', '').replace('_mm', '')} {value:+.1f} %" for key, value in change.items())
             + " (paper: Global −15.7 %, PA −19.8 %, BA −16.6 %)."]
+    if "estimator_local_error" in report:
+        error = report["estimator_local_error"]
+        lines += ["", f"Estimator, local pose: MPJPE {error['mpjpe_mm']:.1f} mm; "
+                      f"{100.0 * error['persistent_share']:.1f} % of its squared error is the mean error of each "
+                      f"{error['segment_frames']}-frame segment, which persists across it."]
     timing = report["timing"]
     if timing.get("optimizer_ms_per_segment") is not None:
         lines += ["", f"Optimiser: {timing['optimizer_ms_per_segment']:.1f} ms per segment (median, local + global; "

@@ -120,6 +120,17 @@ def foot_skate(pred, gt, fps, window=GLOBAL_WINDOW):
     return 1000.0 * float(step[contact].mean())
 
 
+def error_persistence(pred, gt, segment):
+    """(summed squared error, the part of it in each ``segment``-frame block's mean error) of pred
+    against gt (T, 15, 3), in m², over the whole blocks (the rest of the frames left out). The
+    block mean is the error that persists over an optimiser segment: a temporal prior or a
+    smoothing within the segment cannot tell it from the pose, only the rest from it."""
+    pred, gt = _check(pred, gt)
+    blocks = len(pred) // segment
+    error = (pred - gt)[:blocks * segment].reshape(blocks, segment, NUM_JOINTS, 3)
+    return float((error ** 2).sum()), float(segment * (error.mean(1) ** 2).sum())
+
+
 def pose_metrics(pred, gt, fps):
     """The benchmark's five figures (REPORT.json keys) for one method on one clip."""
     return {

@@ -68,7 +68,10 @@ def test_report_has_the_contract_fields_and_every_method(report_dir):
         assert set(row) == REPORT_METRICS and all(np.isfinite(v) and v >= 0 for v in row.values())
     assert report["timing"]["optimizer_ms_per_segment"] > 0 and report["timing"]["estimator_ms_per_frame"] > 0
     assert settings_from_dict(report["settings"]) == default_settings()
+    error = report["estimator_local_error"]
+    assert error["segment_frames"] == 10 and 0.0 < error["persistent_share"] < 1.0 and 20 < error["mpjpe_mm"] < 200
     table = (report_dir / "REPORT.md").read_text()
+    assert f"{100.0 * error['persistent_share']:.1f} % of its squared error" in table
     assert "| +SLAM |" in table and "| Ours |" in table and "conventional reprojection" in table
     for picture in ("REPORT_error_over_time.png", "REPORT_trajectory.png"):
         assert (report_dir / picture).stat().st_size > 10_000

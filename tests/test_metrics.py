@@ -4,8 +4,8 @@ import pytest
 from ego_msgs_py.skeleton import BONES, STANDARD_BONE_LENGTHS, bone_lengths
 from ego_msgs_py.transforms import quaternion_to_matrix
 from egomocap.dataset import normalise_world
-from egomocap.metrics import (acceleration_error, ba_mpjpe, foot_contacts, foot_skate, global_mpjpe, pa_mpjpe,
-                              pose_metrics, with_standard_bones)
+from egomocap.metrics import (acceleration_error, ba_mpjpe, error_persistence, foot_contacts, foot_skate,
+                              global_mpjpe, pa_mpjpe, pose_metrics, with_standard_bones)
 from egomocap.mocap.load import load_clip
 from data_files import WALK
 
@@ -44,6 +44,21 @@ def test_known_offset_and_noise():
     assert 2.0 < pa_mpjpe(shifted, gt) < 10.0
     noisy = gt + rng.normal(0, 0.01, gt.shape)
     assert 10 < global_mpjpe(noisy, gt) < 20  # E|N(0, 10 mm I3)| = 16 mm
+
+
+def test_error_persistence_splits_a_constant_offset_from_flicker(walk):
+    offset = walk + [0.03, 0.0, 0.0]
+    total, persistent = error_persistence(offset, walk, 10)
+    whole = len(walk) // 10 * 10
+    assert total == pytest.approx(whole * 15 * 0.03 ** 2) and persistent == pytest.approx(total)
+    flicker = walk.copy()
+    flicker[::2] += 0.02
+    flicker[1::2] -= 0.02  # zero mean over every 10 frames
+    total, persistent = error_persistence(flicker, walk, 10)
+    assert total == pytest.approx(whole * 15 * 3 * 0.02 ** 2) and persistent == pytest.approx(0.0, abs=1e-12)
+    noisy = walk + np.random.default_rng(2).normal(0, 0.02, walk.shape)
+    total, persistent = error_persistence(noisy, walk, 10)
+    assert 0.07 < persistent / total < 0.13  # white noise: a tenth of it survives a 10-frame mean
 
 
 def test_ba_ignores_bone_lengths_but_not_directions(walk):
