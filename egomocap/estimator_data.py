@@ -352,9 +352,16 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
     kept = None
     image_keys = ("image_format", "jpeg_quality")
     renders = {k: v for k, v in record.items() if k not in ("looks",) + image_keys}
-    if done and {k: v for k, v in done.items() if k not in ("frames", "looks") + image_keys} == renders \
-            and done["looks"] <= looks and (done.get("image_format", "npy") == "npy"
-                                            or all(done.get(k) == record.get(k) for k in image_keys)):
+    keepable = bool(done) and {k: v for k, v in done.items() if k not in ("frames", "looks") + image_keys} == renders \
+        and done["looks"] <= looks and (done.get("image_format", "npy") == "npy"
+                                        or all(done.get(k) == record.get(k) for k in image_keys))
+    if image_format == "jpeg" and looks - (done["looks"] if keepable else 0) > 1:
+        # A look at a time, each cache made whole before the next look (copying a JPEG cache's
+        # bytes costs seconds): a long render that is cut off keeps the looks it finished.
+        build_cache(dataset_dir, calibration, cache_dir, split, looks - 1, chunk, seed, jobs, progress, renderer,
+                    pose_mix, image_format)
+        done, keepable = json.loads(record_path.read_text()), True
+    if keepable:
         kept = RenderCache.load(cache_dir, split)
         progress(f"{split}: keeping the {len(kept)} cached renders of {done['looks']} looks"
                  + (f" (stored as JPEG, quality {JPEG_QUALITY})" if image_format == "jpeg"
@@ -403,52 +410,4 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
     for stale in ([f"{split}_images.npy"] if image_format == "jpeg" else
                   [f"{split}_images.jpeg", f"{split}_image_offsets.npy"]):
         (cache_dir / stale).unlink(missing_ok=True)
-    return RenderCache.load(cache_dir, split)
-    # Looks are rendered one after another, each from its own seed, so a cache of fewer looks made
-    # from the same inputs is the start of this one: only the missing looks are rendered.
-    kept = None
-    if done and {k: v for k, v in done.items() if k not in ("frames", "looks")} == \
-            {k: v for k, v in record.items() if k != "looks"} and done["looks"] < looks:
-        kept = RenderCache.load(cache_dir, split)
-        progress(f"{split}: keeping the {len(kept)} cached renders of {done['looks']} looks, "
-                 f"rendering looks {done['looks'] + 1}-{looks}")
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix,
-                         first_look=done["looks"] if kept is not None else 0)
-    total = sum(task[6] - task[5] for task in tasks) + (len(kept) if kept is not None else 0)
-    # Written beside and renamed when complete, so that a reader of the old cache keeps its file.
-    partial = cache_dir / f"{split}_images.partial.npy"
-    images = np.lib.format.open_memmap(partial, mode="w+", dtype=np.uint8, shape=(total, 256, 256, 3))
-    labels = {key: [] for key in LABEL_KEYS}
-    written = 0
-    if kept is not None:
-        for begin in range(0, len(kept), 4096):
-            block = kept.images[begin:begin + 4096]
-            images[begin:begin + len(block)] = block
-        written = len(kept)
-        for key in LABEL_KEYS:
-            labels[key].append(kept.labels[key])
-        del kept
-    start_time, first_new = time.perf_counter(), written
-    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_one_thread) if jobs > 1 else None
-    try:
-        results = pool.map(_render_chunk, tasks, chunksize=4) if pool else map(_render_chunk, tasks)
-        for count, (chunk_images, chunk_labels) in enumerate(results, 1):
-            images[written:written + len(chunk_images)] = chunk_images
-            written += len(chunk_images)
-            for key in LABEL_KEYS:
-                labels[key].append(chunk_labels[key])
-            if count % 40 == 0 or count == len(tasks):
-                rate = (written - first_new) / (time.perf_counter() - start_time)
-                progress(f"{split}: rendered {written}/{total} frames ({rate:.1f} frames/s, "
-                         f"{(total - written) / rate / 60:.1f} min left)")
-    finally:
-        if pool is not None:
-            pool.shutdown()
-    images.flush()
-    del images
-    os.replace(partial, cache_dir / f"{split}_images.npy")
-    np.savez(cache_dir / f"{split}_labels.npz", clips=np.array([name for name, _ in clips]),
-             **{key: np.concatenate(value) for key, value in labels.items()})
-    record_path.write_text(json.dumps({**record, "frames": total}, indent=1))
     return RenderCache.load(cache_dir, split)

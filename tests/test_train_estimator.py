@@ -224,10 +224,12 @@ def test_more_looks_extend_a_cache_to_what_a_fresh_render_gives(tiny_dataset, tm
     assert "reusing 24 cached renders" in logs[-1]
 
 
-def test_a_jpeg_cache_keeps_the_renders_in_a_fraction_of_the_disk(tiny_dataset, tmp_path):
+def test_a_jpeg_cache_keeps_the_renders_in_a_fraction_of_the_disk(tiny_dataset, tmp_path, monkeypatch):
     """JPEG frames decode close to the raw renders; a raw cache is kept (encoded) when asked for
     JPEG with more looks, giving what a fresh JPEG render gives, and its raw file is removed; JPEG
     frames are kept byte for byte; a raw cache asked of a JPEG one is rendered anew."""
+    from egomocap import estimator_data
+
     logs = []
     raw = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "raw", "val", jobs=1, progress=logs.append)
     raw_images = np.array(raw.images)
@@ -259,6 +261,22 @@ def test_a_jpeg_cache_keeps_the_renders_in_a_fraction_of_the_disk(tiny_dataset, 
                             progress=logs.append)
     assert not any("keeping" in line for line in logs[-3:]) and np.array_equal(np.asarray(again_raw.images), raw_images)
     assert not (tmp_path / "fresh" / "val_images.jpeg").exists()
+    # A JPEG cache is made whole a look at a time: a render cut off in its fourth look keeps three.
+    def cut_off_in_the_fourth_look(task):
+        if task[7] % 1000 == 3:
+            raise KeyboardInterrupt
+        return render_chunk(task)
+    render_chunk = estimator_data._render_chunk
+    monkeypatch.setattr(estimator_data, "_render_chunk", cut_off_in_the_fourth_look)
+    with pytest.raises(KeyboardInterrupt):
+        build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "long", "val", looks=5, jobs=1,
+                    progress=logs.append, image_format="jpeg")
+    assert json.loads((tmp_path / "long" / "val_cache.json").read_text())["looks"] == 3
+    monkeypatch.undo()
+    whole = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "long", "val", looks=5, jobs=1,
+                        progress=logs.append, image_format="jpeg")
+    assert any("keeping the 36 cached renders of 3 looks, rendering looks 4-4" in line for line in logs)
+    assert len(whole) == 60 and np.array_equal(whole.images[:36], np.asarray(grown.images))
     with pytest.raises(ValueError, match="image_format must be one of npy, jpeg"):
         build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "png", "val", jobs=1, image_format="png")
 
