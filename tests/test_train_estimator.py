@@ -261,22 +261,22 @@ def test_a_jpeg_cache_keeps_the_renders_in_a_fraction_of_the_disk(tiny_dataset, 
                             progress=logs.append)
     assert not any("keeping" in line for line in logs[-3:]) and np.array_equal(np.asarray(again_raw.images), raw_images)
     assert not (tmp_path / "fresh" / "val_images.jpeg").exists()
-    # A JPEG cache is made whole a look at a time: a render cut off in its fourth look keeps three.
-    def cut_off_in_the_fourth_look(task):
-        if task[7] % 1000 == 3:
+    # A JPEG cache is made whole a look at a time: a render cut off in its third look keeps two.
+    def cut_off_in_the_third_look(task):
+        if task[7] % 1000 == 2:
             raise KeyboardInterrupt
         return render_chunk(task)
     render_chunk = estimator_data._render_chunk
-    monkeypatch.setattr(estimator_data, "_render_chunk", cut_off_in_the_fourth_look)
+    monkeypatch.setattr(estimator_data, "_render_chunk", cut_off_in_the_third_look)
     with pytest.raises(KeyboardInterrupt):
-        build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "long", "val", looks=5, jobs=1,
+        build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "long", "val", looks=3, jobs=1,
                     progress=logs.append, image_format="jpeg")
-    assert json.loads((tmp_path / "long" / "val_cache.json").read_text())["looks"] == 3
+    assert json.loads((tmp_path / "long" / "val_cache.json").read_text())["looks"] == 2
     monkeypatch.undo()
-    whole = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "long", "val", looks=5, jobs=1,
+    whole = build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "long", "val", looks=3, jobs=1,
                         progress=logs.append, image_format="jpeg")
-    assert any("keeping the 36 cached renders of 3 looks, rendering looks 4-4" in line for line in logs)
-    assert len(whole) == 60 and np.array_equal(whole.images[:36], np.asarray(grown.images))
+    assert "keeping the 24 cached renders of 2 looks, rendering looks 3-3" in logs[-2]
+    assert len(whole) == 36 and np.array_equal(np.asarray(whole.images), np.asarray(grown.images))
     with pytest.raises(ValueError, match="image_format must be one of npy, jpeg"):
         build_cache(tiny_dataset, CALIBRATIONS["mo2cap2"], tmp_path / "png", "val", jobs=1, image_format="png")
 
