@@ -45,8 +45,8 @@ LABEL_KEYS = ("joints_2d", "distances", "local", "visible", "in_circle", "clip",
 RENDERERS = ("capsules", "mesh")
 DEFAULT_RENDERER = "mesh"
 # A look of the train split is about 28k frames, 5.6 GB as raw pixels: as JPEG at quality 95 a
-# frame takes 18 KB rather than 196 KB (43 dB PSNR on the mesh renders, 0.4 ms to decode), so ten
-# looks fit on these machines' disk and in their page cache rather than three.
+# frame takes 18 KB rather than 196 KB (43 dB PSNR on the mesh renders, 0.4 ms to decode), so 12
+# looks take 6.1 GB, in these machines' page cache, where 6 raw looks took 33 GB.
 IMAGE_FORMATS = ("npy", "jpeg")
 JPEG_QUALITY = 95
 
@@ -370,7 +370,8 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
     cache_dir.mkdir(parents=True, exist_ok=True)
     tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix,
                          first_look=done["looks"] if kept is not None else 0)
-    total = sum(task[6] - task[5] for task in tasks) + (len(kept) if kept is not None else 0)
+    new_frames = sum(task[6] - task[5] for task in tasks)
+    total = new_frames + (len(kept) if kept is not None else 0)
     # Written beside and renamed when complete, so that a reader of the old cache keeps its file.
     if image_format == "jpeg":
         images = _JpegWriter(cache_dir / f"{split}_images.partial.jpeg", JPEG_QUALITY)
@@ -382,7 +383,7 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
         for key in LABEL_KEYS:
             labels[key].append(kept.labels[key])
         del kept
-    written = first_new = total - sum(task[6] - task[5] for task in tasks)
+    written = first_new = total - new_frames
     start_time = time.perf_counter()
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_one_thread) if jobs > 1 else None
     try:
