@@ -473,8 +473,7 @@ def estimator_error(inputs):
     squared error persists over each optimiser segment (:func:`~egomocap.metrics.error_persistence`)."""
     squared, persistent = error_persistence(inputs.local_init, inputs.gt_local, WINDOW)
     mpjpe = 1000.0 * float(np.linalg.norm(inputs.local_init - inputs.gt_local, axis=-1).mean())
-    return {"frames": len(inputs.gt_local), "mpjpe_mm": mpjpe, "squared_error_m2": squared,
-            "persistent_squared_error_m2": persistent}
+    return {"mpjpe_mm": mpjpe, "squared_error_m2": squared, "persistent_squared_error_m2": persistent}
 
 
 def _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test):

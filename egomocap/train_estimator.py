@@ -2,8 +2,9 @@
 
 Data: every frame of the train split's sequences (an `egomocap dataset` folder) rendered as the
 256x256 network crop, ``--looks`` times with different bodies and scenes per 1 s chunk
-(:mod:`egomocap.estimator_data`, cached once, as JPEG unless ``--train-images npy``); validation on the val split's renders (other CMU
-subjects, one look), every ``--val-every`` steps and at the end.
+(:mod:`egomocap.estimator_data`, cached once, as JPEG unless ``--train-images npy``); validation
+on the val split's renders (other CMU subjects, one look), every ``--val-every`` steps and at the
+end.
 
 Augmentation, on each batch in torch (cheap next to the network):
 
