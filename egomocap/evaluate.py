@@ -708,6 +708,7 @@ TUNED_WEIGHTS = {"local_weights": ("reprojection", "smooth", "bone", "continuity
                  "global_weights": ("smooth", "bone", "continuity")}
 WEIGHT_FACTORS = (0.25, 0.5, 2.0, 4.0)
 ITERATIONS = (3, 4, 6)
+OUTPUT_SIGMAS = (0.0, 0.75, 1.0, 1.5)  # frames; the filter reaches the overlap's 2 frames either way
 SMOOTH_SIGMAS = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
 # Tuned on val with the shipped estimator (mean of the three MPJPEs): 5 Hz and beta 0, 127.55 mm,
 # against 127.60 at 6 Hz, 127.66 at 4 Hz and 129.14 at the filter's usual 1 Hz, 0.5.
@@ -723,7 +724,7 @@ def _with_weight(settings, stage, name, value):
 
 def tune(evaluator, start=None, sweeps=2, progress=print):
     """Coordinate search of the settings on the evaluator's clips (the val split): the weights of
-    "ours" and its LBFGS iterations by the mean of the three MPJPEs, then the smoothing sigma of
+    "ours", its LBFGS iterations and its output filter's sigma by the mean of the three MPJPEs, then the smoothing sigma of
     "+SLAM+Smooth", the one-euro filter's two parameters, the conventional reprojection weight and
     the GMM weight, each for its own method ("ours_sliding" shares the weights of "ours"). Returns (settings, record of every candidate tried)."""
     settings = start or default_settings()
@@ -753,6 +754,10 @@ def tune(evaluator, start=None, sweeps=2, progress=print):
         values = [i for i in ITERATIONS if i != settings.optimizer.iterations]
         settings, score = best_of("ours", [replace(settings, optimizer=replace(settings.optimizer, iterations=i))
                                            for i in values], [f"iterations={i}" for i in values], settings, score)
+        values = [v for v in OUTPUT_SIGMAS if v != settings.optimizer.output_sigma_frames]
+        settings, score = best_of("ours", [replace(settings, optimizer=replace(settings.optimizer, output_sigma_frames=v))
+                                           for v in values], [f"output_sigma_frames={v:g}" for v in values],
+                                  settings, score)
     single = (("slam_smooth", "smooth_sigma_frames", lambda v: SMOOTH_SIGMAS),
               ("slam_one_euro", "one_euro_min_cutoff_hz", lambda v: ONE_EURO_MIN_CUTOFFS_HZ),
               ("slam_one_euro", "one_euro_beta", lambda v: ONE_EURO_BETAS),

@@ -169,6 +169,7 @@ def test_tuning_moves_the_weights_only_when_it_helps(tmp_path):
         tuned, record = tune(evaluator, start=start, sweeps=1, progress=lambda line: None)
     objectives = [r["objective_mm"] for r in record if r["method"] == "ours"]
     assert record[0]["candidate"] == "start"
+    assert any(r["candidate"].startswith("output_sigma_frames=") for r in record)
     assert min(objectives) <= objectives[0]
     assert isinstance(tuned, Settings)
     assert settings_from_dict(json.loads(json.dumps(asdict(tuned)))) == tuned

@@ -167,6 +167,29 @@ def test_continuity_term_reduces_jumps_at_segment_boundaries(camera, priors, wal
     assert boundary_jump(OptimizerConfig().local_weights.continuity) < boundary_jump(0.0)
 
 
+
+def test_output_filter_is_the_releases_gaussian_reaching_only_into_the_overlap(camera, priors, walk):
+    def run(sigma):
+        return optimize_sequence(camera, *priors, walk["heatmaps"], walk["init"], walk["cam_to_world"],
+                                 OptimizerConfig(output_sigma_frames=sigma))
+    raw, filtered = run(0.0), run(1.0)
+    weights = np.exp(-0.5 * np.arange(-2, 3) ** 2)
+    # Frames whose two later neighbours were final when they were given out: the plain Gaussian of
+    # the unfiltered result; the first frame has only later neighbours (the kernel renormalised).
+    for t in (2, 3, 4, 5, 10, 11, 12, 13):
+        for name in ("local", "world"):
+            expected = np.tensordot(weights, getattr(raw, name)[t - 2:t + 3], axes=1) / weights.sum()
+            np.testing.assert_allclose(getattr(filtered, name)[t], expected, atol=1e-9)
+    np.testing.assert_allclose(filtered.world[0], np.tensordot(weights[2:], raw.world[:3], axes=1) / weights[2:].sum(),
+                               atol=1e-9)
+
+    def accel(world):
+        return np.linalg.norm(world[2:] - 2 * world[1:-1] + world[:-2], axis=-1).mean()
+    assert accel(filtered.world) < 0.85 * accel(raw.world)  # 0.75 measured
+    assert _errors_mm(filtered.local, filtered.world, walk)[1] < _errors_mm(raw.local, raw.world, walk)[1] + 1.0
+    with pytest.raises(ValueError, match="output_sigma_frames"):
+        OptimizerConfig(output_sigma_frames=-1.0)
+
 def test_frames_without_odometry(camera, priors, walk):
     poses = walk["cam_to_world"][:20].copy()
     poses[4:7] = np.nan
@@ -174,6 +197,12 @@ def test_frames_without_odometry(camera, priors, walk):
     world, sources = result.world, result.pose_source
     assert list(sources[3:8]) == ["tracked", "interpolated", "interpolated", "interpolated", "tracked"]
     assert np.isfinite(world).all()
+    # Odometry from frame 10 on: the first segment has no world pose, and the output filter
+    # leaves its frames out of their neighbours' means.
+    poses = walk["cam_to_world"][:20].copy()
+    poses[:10] = np.nan
+    world = optimize_sequence(camera, *priors, walk["heatmaps"][:20], walk["init"][:20], poses).world
+    assert np.isnan(world[:10]).all() and np.isfinite(world[10:]).all()
     # No odometry at all: the local stage still runs, the world pose is NaN and says why.
     result = optimize_sequence(camera, *priors, walk["heatmaps"][:12], walk["init"][:12], None)
     local, world, sources = result.local, result.world, result.pose_source

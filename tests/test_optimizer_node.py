@@ -184,6 +184,7 @@ def test_bad_parameters_are_one_clear_line(processes):
                           (["-p", "pose_source:=gps"], "parameter 'pose_source' must be one of odometry, pose"),
                           (["-p", "wearer_height_m:=-1.7"], "parameter 'wearer_height_m' must be a height in metres"),
                           (["-p", "latency_mode:=fast"], "parameter 'latency_mode' must be one of segment, sliding"),
+                          (["-p", "output_sigma_frames:=-1.0"], "output_sigma_frames must be 0 (off) or positive"),
                           (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "local_prior:=/no/such.pt"],
                            "motion prior /no/such.pt: cannot load")):
         result = subprocess.run([str(NODE), "--ros-args", "-p", f"calibration:={CALIBRATIONS['mo2cap2']}", *args],

@@ -64,6 +64,7 @@ def _default_parameters():
         "segment_length": config.segment_length,
         "segment_overlap": config.overlap,
         "iterations": config.iterations,
+        "output_sigma_frames": config.output_sigma_frames,
         "latency_mode": "sliding",
         "sliding_iterations": config.sliding_iterations,
         "scale_mode": config.scale_mode,
@@ -115,7 +116,7 @@ def optimizer_config(values):
     world = replace(default.global_weights, **{t: values[f"global_weights.{t}"] for t in _GLOBAL_TERMS})
     config = checked(OptimizerConfig, segment_length=values["segment_length"], overlap=values["segment_overlap"],
                      iterations=values["iterations"], sliding_iterations=values["sliding_iterations"],
-                     scale_mode=values["scale_mode"],
+                     output_sigma_frames=values["output_sigma_frames"], scale_mode=values["scale_mode"],
                      local_weights=local, global_weights=world)
     stream = checked(StreamSettings, pose_tolerance_s=values["pose_tolerance_s"], pose_wait_s=values["pose_wait_s"],
                      idle_flush_s=values["idle_flush_s"], odometry_keep_s=values["odometry_keep_s"])

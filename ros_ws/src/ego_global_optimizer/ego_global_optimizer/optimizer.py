@@ -29,7 +29,8 @@ as the release, but fewer iterations (the linear path of our conv prior makes th
 quadratic in z; README: the speed/accuracy figures).
 
 :class:`SequenceOptimizer` cuts a stream into segments with ``overlap`` shared frames, averages
-the overlap, fills frames without a camera pose (interpolated between tracked neighbours, or held
+the overlap, filters the stitched result over time (the release's Gaussian, here within the
+overlap so that it adds no latency: ``output_sigma_frames``), fills frames without a camera pose (interpolated between tracked neighbours, or held
 from the last one), estimates the SLAM scale from the body when asked, and gives every frame its
 result exactly once, in order: the same code serves the live node (``push`` per frame) and the
 offline benchmark (``optimize_sequence``), so both give identical results.
@@ -91,6 +92,10 @@ class OptimizerConfig:
     # The body scale estimator's toe noise: about 1.6x the estimator's per-axis toe error (scale.py);
     # 8 cm suits the oracle estimator (README "Scale from the body").
     scale_noise_m: float = 0.08
+    # The release's Gaussian filter over the stitched result (sigma 1 frame), here reaching only
+    # ``overlap`` frames either way: a frame's look-ahead is then the segment that finalises it,
+    # so the filter adds no latency. 0 turns it off.
+    output_sigma_frames: float = 1.0
 
     def __post_init__(self):
         if self.segment_length != WINDOW:
@@ -104,6 +109,8 @@ class OptimizerConfig:
         for name in ("iterations", "sliding_iterations"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1 (got {getattr(self, name)})")
+        if not self.output_sigma_frames >= 0:
+            raise ValueError(f"output_sigma_frames must be 0 (off) or positive (got {self.output_sigma_frames})")
 
     @property
     def stride(self):
@@ -426,6 +433,7 @@ class SequenceOptimizer:
         self._emitted = 0           # frames before this have been given out
         self._sums = {}             # index -> [local sum, world sum, count, pose source, scale]
         self._previous = {}         # index -> (local, world) from the last segment
+        self._stitched = {}         # index -> (local, world) overlap-averaged, unfiltered: the filter's input
         self._bone_sum = np.zeros(NUM_JOINTS)
         self._bone_count = 0
         self._last_pose = None      # latest tracked pose before the next segment, odometry units
@@ -518,14 +526,47 @@ class SequenceOptimizer:
         results = []
         for index in range(self._emitted, until):
             local_sum, world_sum, count, source, scale = self._sums.pop(index)
-            frame = self._frames[index - self._base]
-            results.append(FrameResult(index, frame.stamp, local_sum / count, world_sum / count, source, scale))
+            self._stitched[index] = (local_sum / count, world_sum / count)
+            results.append(FrameResult(index, self._frames[index - self._base].stamp, None, None, source, scale))
+        for result in results:
+            result.local, result.world = self._filtered(result.index)
+        reach = self.config.overlap
+        self._stitched = {i: value for i, value in self._stitched.items() if i >= until - reach}
         self._emitted = max(self._emitted, until)
         drop = self._emitted - self.config.segment_length - self._base
         if drop > 0:
             self._frames = self._frames[drop:]
             self._base += drop
         return results
+
+    def _filtered(self, index):
+        """Frame ``index``'s (local, world) after the output filter: a Gaussian over the stitched
+        frames within ``overlap`` either side, the later ones as the last segment left them
+        (frames with no world pose left out of the world's mean)."""
+        sigma = self.config.output_sigma_frames
+        if not sigma:
+            return self._stitched[index]
+        locals_, worlds, weights = [], [], []
+        for offset in range(-self.config.overlap, self.config.overlap + 1):
+            neighbour = index + offset
+            if neighbour in self._stitched:
+                local, world = self._stitched[neighbour]
+            elif neighbour in self._sums:
+                local_sum, world_sum, count = self._sums[neighbour][:3]
+                local, world = local_sum / count, world_sum / count
+            else:
+                continue  # before the stream's start or after its end
+            locals_.append(local)
+            worlds.append(world)
+            weights.append(np.exp(-0.5 * (offset / sigma) ** 2))
+        weights = np.array(weights)
+        local = np.tensordot(weights, np.stack(locals_), axes=1) / weights.sum()
+        world = self._stitched[index][1]
+        if np.isfinite(world).all():
+            worlds = np.stack(worlds)
+            posed = np.isfinite(worlds).all(axis=(1, 2))
+            world = np.tensordot(weights[posed], worlds[posed], axes=1) / weights[posed].sum()
+        return local, world
 
 
 @dataclass
