@@ -30,10 +30,11 @@ quadratic in z; README: the speed/accuracy figures).
 
 :class:`SequenceOptimizer` cuts a stream into segments with ``overlap`` shared frames, averages
 the overlap, filters the stitched result over time (the release's Gaussian, here within the
-overlap so that it adds no latency: ``output_sigma_frames``), fills frames without a camera pose (interpolated between tracked neighbours, or held
-from the last one), estimates the SLAM scale from the body when asked, and gives every frame its
-result exactly once, in order: the same code serves the live node (``push`` per frame) and the
-offline benchmark (``optimize_sequence``), so both give identical results.
+overlap so that it adds no latency: ``output_sigma_frames``), fills frames without a camera pose
+(interpolated between tracked neighbours, or held from the last one), estimates the SLAM scale
+from the body when asked, and gives every frame its result exactly once, in order: the same
+code serves the live node (``push`` per frame) and the offline benchmark (``optimize_sequence``),
+so both give identical results.
 
 Scale: ``scale_mode="metric"`` takes the odometry's translations as metres; ``"body"`` multiplies
 them by the running estimate of :class:`ego_global_optimizer.scale.BodyScaleEstimator` (1 until
