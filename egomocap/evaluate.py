@@ -707,7 +707,7 @@ def _aligned_or_nan(prediction, gt):
 TUNED_WEIGHTS = {"local_weights": ("reprojection", "smooth", "bone", "continuity"),
                  "global_weights": ("smooth", "bone", "continuity")}
 WEIGHT_FACTORS = (0.25, 0.5, 2.0, 4.0)
-ITERATIONS = (3, 4, 6)
+ITERATIONS = (1, 2, 3, 4, 6)
 OUTPUT_SIGMAS = (0.0, 0.75, 1.0, 1.5)  # frames; the filter reaches the overlap's 2 frames either way
 SMOOTH_SIGMAS = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
 # Tuned on val with the shipped estimator (mean of the three MPJPEs): 5 Hz and beta 0, 127.55 mm,

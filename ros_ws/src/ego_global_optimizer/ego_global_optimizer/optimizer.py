@@ -25,8 +25,9 @@ Per segment of ``segment_length`` frames (10):
 The variable of either stage is the prior's latent (``variable="latent"``), or the joints
 themselves (``variable="joints"``: the "without motion prior" ablation, or with a GMM prior that
 adds its negative log-likelihood, weighted by lambda_P). LBFGS with a strong-Wolfe line search,
-as the release, but fewer iterations (the linear path of our conv prior makes the energy nearly
-quadratic in z; README: the speed/accuracy figures).
+as the release, but far fewer iterations: by default two, from the prior's encoding of the
+estimates, which has removed most of their noise already; more iterations fit the latent back
+toward the estimates' lasting errors (docs/benchmark.md, "Weights").
 
 :class:`SequenceOptimizer` cuts a stream into segments with ``overlap`` shared frames, averages
 the overlap, filters the stitched result over time (the release's Gaussian, here within the
@@ -85,7 +86,9 @@ class OptimizerConfig:
     global_stage: bool = True
     variable: str = "latent"          # latent | joints
     reprojection: str = "heatmap"     # heatmap | joints
-    iterations: int = 3               # LBFGS iterations per stage and segment (tuned with the weights)
+    # LBFGS iterations per stage and segment, chosen on val for the shipped estimator: 2 beat 3
+    # on all three MPJPEs, and 1 by 0.1 mm (docs/benchmark.md, "Weights").
+    iterations: int = 2
     # Per stage and window in the sliding mode (sliding.py): warm-started, one goes most of the way
     # (oracle, demo clip: Global MPJPE +2.4 % against 3) for 24 % less time per window.
     sliding_iterations: int = 1

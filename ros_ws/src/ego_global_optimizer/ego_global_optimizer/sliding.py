@@ -6,8 +6,8 @@ optimises that window with both stages of :class:`~ego_global_optimizer.optimize
 result at once: strictly causal, no wait for a segment to fill. Each window
 - starts warm: each stage's search starts from the previous window's result shifted by one frame,
   with the new frame at its data term (the estimator's pose; in the world, that pose moved by its
-  camera pose), so ``config.sliding_iterations`` LBFGS iterations (1) go about as far as the
-  segment mode's ``iterations`` (3) from a cold start;
+  camera pose), so its ``config.sliding_iterations`` LBFGS iterations (1) refine a window whose
+  first nine frames were optimised already;
 - holds on to what was given out: the continuity term ties its first nine frames to the previous
   window's (the segment mode ties the two overlap frames), so consecutive outputs agree;
 - fills camera poses as the segment mode does (interpolated between tracked frames of the window,
