@@ -87,7 +87,7 @@ class OptimizerConfig:
     variable: str = "latent"          # latent | joints
     reprojection: str = "heatmap"     # heatmap | joints
     # LBFGS iterations per stage and segment, chosen on val for the shipped estimator: 2 beat 3
-    # on all three MPJPEs, and 1 by 0.1 mm (docs/benchmark.md, "Weights").
+    # on all three MPJPEs, and 1 by 0.1 mm on their mean (docs/benchmark.md, "Weights").
     iterations: int = 2
     # Per stage and window in the sliding mode (sliding.py): warm-started, one goes most of the way
     # (oracle, demo clip: Global MPJPE +2.4 % against 3) for 24 % less time per window.
