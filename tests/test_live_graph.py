@@ -84,9 +84,9 @@ def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
     expected = pose_metrics(published, offline["gt_global"], 25.0)
     for key in METRIC_KEYS[:3]:
         assert live.metrics[key] == pytest.approx(expected[key], abs=0.1), key
-    # The segment mode's strong-Wolfe line search can branch on float noise: offline, inputs
-    # perturbed by 1e-7 moved one segment of this clip (frames 112-122) by up to 9.9 mm and the
-    # median frame by 0.0003 mm. So /refined must match frame for frame but within one segment
+    # The segment mode's strong-Wolfe line search can branch on float noise: offline, local poses
+    # perturbed by 1e-9 m moved one segment of this clip (frames 112-122) by up to 9.9 mm, and
+    # inputs perturbed by 1e-7 the median frame by 0.0003 mm. So /refined must match frame for frame but within one segment
     # and the output filter's reach beside it, and match the offline figures.
     refined_mm = 1000 * np.linalg.norm(refined - offline["ours_rigid"], axis=-1).max(axis=1)
     apart = np.flatnonzero(refined_mm >= 1.0)
