@@ -87,8 +87,8 @@ def optimizer_segment_ms(calibration, mocap=None, passes=3, threads=2):
     torch.manual_seed(0)
     paper = {kind: MotionPrior(kind, PAPER_CONV).eval() for kind in ("local", "global_gravity")}
     runs = {"optimizer_ms_per_segment": (OptimizerConfig(), priors.get("local_prior"), priors.get("global_prior")),
-            "paper_config_ms_per_segment": (replace(OptimizerConfig(), iterations=25), paper["local"],
-                                            paper["global_gravity"])}
+            "paper_config_ms_per_segment": (replace(OptimizerConfig(), iterations=25, line_search="strong_wolfe"),
+                                            paper["local"], paper["global_gravity"])}
     figures, results = {}, {}
     for name, (config, local_prior, global_prior) in runs.items():
         segment_ms = []

@@ -724,7 +724,7 @@ def _with_weight(settings, stage, name, value):
 
 def tune(evaluator, start=None, sweeps=2, progress=print):
     """Coordinate search of the settings on the evaluator's clips (the val split): the weights of
-    "ours", its LBFGS iterations and its output filter's sigma by the mean of the three MPJPEs,
+    "ours", its descent iterations and its output filter's sigma by the mean of the three MPJPEs,
     then the smoothing sigma of "+SLAM+Smooth", the one-euro filter's two parameters, the
     conventional reprojection weight and the GMM weight, each for its own method ("ours_sliding"
     shares the weights of "ours"). Returns (settings, record of every candidate tried)."""

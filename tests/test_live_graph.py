@@ -16,7 +16,6 @@ import pytest
 from ego_msgs_py import topics
 from egomocap.bags import make_bag
 from ego_msgs_py.skeleton import JOINT_NAMES
-from ego_global_optimizer.optimizer import OptimizerConfig
 from egomocap.demo import METRIC_KEYS, latency_figures, live_results, live_run
 from egomocap.evaluate import prepare_clip, rigid_poses
 from egomocap.export import recording_poses, rigidity_figures, write_bvh
@@ -78,25 +77,13 @@ def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
     heatmaps = prepare_clip(CLIP, CALIBRATIONS["mo2cap2"], estimator="shipped", max_frames=FRAMES).heatmaps
     published = rigid_poses(offline["ours_sliding"], heatmaps)
     refined = recorded_world(run.recording, topics.GLOBAL_POSE_REFINED, live.stamps_in)
-    sliding_mm = 1000 * np.linalg.norm(live.world - published, axis=-1).max(axis=1)
-    print(f"live sliding - offline: {sliding_mm.max():.4f} mm at most")
-    assert sliding_mm.max() < 1.0, f"live sliding differs from offline by up to {sliding_mm.max():.3f} mm"
+    for name, got, expected in (("sliding", live.world, published), ("refined", refined, offline["ours_rigid"])):
+        difference_mm = 1000 * np.linalg.norm(got - expected, axis=-1)
+        print(f"live {name} - offline: {difference_mm.max():.4f} mm at most")
+        assert difference_mm.max() < 1.0, f"live {name} differs from offline by up to {difference_mm.max():.3f} mm"
     expected = pose_metrics(published, offline["gt_global"], 25.0)
     for key in METRIC_KEYS[:3]:
         assert live.metrics[key] == pytest.approx(expected[key], abs=0.1), key
-    # The segment mode's strong-Wolfe line search can branch on float noise: offline, local poses
-    # perturbed by 1e-9 m moved one segment of this clip (frames 112-122) by up to 9.9 mm, and
-    # inputs perturbed by 1e-7 the median frame by 0.0003 mm. So /refined must match frame for frame but within one segment
-    # and the output filter's reach beside it, and match the offline figures.
-    refined_mm = 1000 * np.linalg.norm(refined - offline["ours_rigid"], axis=-1).max(axis=1)
-    apart = np.flatnonzero(refined_mm >= 1.0)
-    print(f"live refined - offline: {refined_mm.max():.4f} mm at most, frames 1 mm or more apart: {apart.tolist()}")
-    config = OptimizerConfig()
-    assert len(apart) == 0 or apart[-1] - apart[0] < config.segment_length + 2 * config.overlap, apart.tolist()
-    assert refined_mm.max() < 20.0, f"live refined differs from offline by up to {refined_mm.max():.3f} mm"
-    got, want = (pose_metrics(poses, offline["gt_global"], 25.0) for poses in (refined, offline["ours_rigid"]))
-    for key in METRIC_KEYS[:3]:
-        assert got[key] == pytest.approx(want[key], abs=0.1), key
     figures = latency_figures(live.latency_ms)
     print(f"live graph latency: {figures}")
     assert len(live.latency_ms) == FRAMES

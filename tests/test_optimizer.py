@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from ego_global_optimizer.optimizer import (OptimizerConfig, SequenceOptimizer, StageWeights, bone_error,
-                                            fill_camera_poses, heatmap_cells, optimize_sequence, sample_heatmaps,
-                                            smoothness)
+from ego_global_optimizer.optimizer import (OptimizerConfig, SequenceOptimizer, StageWeights, _secant_steps,
+                                            bone_error, fill_camera_poses, heatmap_cells, optimize_sequence,
+                                            sample_heatmaps, smoothness)
 from ego_global_optimizer.priors import load_prior
 from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.skeleton import PARENTS
@@ -137,6 +137,37 @@ def test_live_pushing_equals_offline_and_is_deterministic(camera, priors, walk):
     np.testing.assert_array_equal(np.stack([r.world for r in second]), offline)
 
 
+@pytest.mark.parametrize("curvature", [0.25, 8.0])
+def test_secant_step_takes_lbfgs_first_step_or_stops_at_the_line_minimum(curvature):
+    """On a quadratic, LBFGS's first step t0 = min(1, 1/|g|_1) along -g is taken whole where the
+    energy still falls beyond it (curvature 0.25), and shortened to the exact line minimum where
+    it overshoots (curvature 8: the slope along -g there is zero)."""
+    start = torch.tensor([0.3, -0.2, 0.1], dtype=torch.float64)
+    scales = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64) * curvature
+
+    def energy(x):
+        return 0.5 * (scales * x * x).sum()
+
+    gradient = scales * start
+    step = min(1.0, 1.0 / float(gradient.abs().sum()))
+    result = _secant_steps(start.clone().requires_grad_(True), lambda v: v, energy, steps=1)
+    line_minimum = float((gradient * gradient).sum() / (scales * gradient * gradient).sum())
+    assert (step < line_minimum) == (curvature == 0.25)
+    expected = start - min(step, line_minimum) * gradient
+    torch.testing.assert_close(result, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_default_step_does_not_branch_on_float_noise(camera, priors, walk):
+    """Estimates 1e-7 apart (a float's rounding) give results well under a micrometre apart: the
+    strong-Wolfe search jumped 9.9 mm on one segment of the demo clip on such noise."""
+    rng = np.random.default_rng(0)
+    first = optimize_sequence(camera, *priors, walk["heatmaps"], walk["init"], walk["cam_to_world"]).world
+    second = optimize_sequence(camera, *priors, walk["heatmaps"] * (1.0 + rng.normal(0.0, 1e-7, walk["heatmaps"].shape)),
+                               walk["init"] + rng.normal(0.0, 1e-7, walk["init"].shape),
+                               walk["cam_to_world"], OptimizerConfig()).world
+    assert 1000.0 * np.abs(second - first).max() < 0.01
+
+
 def _errors_mm(local, world, walk):
     local_error = 1000.0 * np.linalg.norm(local - walk["local"], axis=-1).mean()
     world_error = 1000.0 * np.linalg.norm(world - walk["world"], axis=-1).mean()
@@ -241,6 +272,8 @@ def test_bad_configurations_and_inputs_are_named(camera, priors):
         OptimizerConfig(segment_length=12)
     with pytest.raises(ValueError, match="reprojection"):
         OptimizerConfig(reprojection="chamfer")
+    with pytest.raises(ValueError, match="line_search must be one of secant, strong_wolfe"):
+        OptimizerConfig(line_search="backtracking")
     with pytest.raises(ValueError, match="no local prior"):
         SequenceOptimizer(camera, None, priors[1])
     with pytest.raises(ValueError, match="kind 'global_gravity'"):

@@ -7,7 +7,8 @@ ego_global_optimizer:
     calibration: ""           # OCamCalib JSON of the fisheye camera (required)
     segment_length: 10        # frames per optimised segment (the motion priors' window)
     segment_overlap: 2        # frames shared by consecutive segments
-    iterations: 2             # LBFGS iterations per stage and segment
+    iterations: 1             # descent steps per stage and segment
+    line_search: secant       # secant (a step that does not branch on float noise) or strong_wolfe (LBFGS, the release's)
     output_sigma_frames: 1.0  # Gaussian over the segments' stitched result, within the overlap (0: off)
     latency_mode: sliding     # sliding (each frame at once, refined later) or segment (when its segment is done)
     sliding_iterations: 1     # LBFGS iterations per stage and window in the sliding mode (warm-started)

@@ -64,6 +64,7 @@ def _default_parameters():
         "segment_length": config.segment_length,
         "segment_overlap": config.overlap,
         "iterations": config.iterations,
+        "line_search": config.line_search,
         "output_sigma_frames": config.output_sigma_frames,
         "latency_mode": "sliding",
         "sliding_iterations": config.sliding_iterations,
@@ -115,7 +116,8 @@ def optimizer_config(values):
     local = replace(default.local_weights, **{t: values[f"local_weights.{t}"] for t in _LOCAL_TERMS})
     world = replace(default.global_weights, **{t: values[f"global_weights.{t}"] for t in _GLOBAL_TERMS})
     config = checked(OptimizerConfig, segment_length=values["segment_length"], overlap=values["segment_overlap"],
-                     iterations=values["iterations"], sliding_iterations=values["sliding_iterations"],
+                     iterations=values["iterations"], line_search=values["line_search"],
+                     sliding_iterations=values["sliding_iterations"],
                      output_sigma_frames=values["output_sigma_frames"], scale_mode=values["scale_mode"],
                      local_weights=local, global_weights=world)
     stream = checked(StreamSettings, pose_tolerance_s=values["pose_tolerance_s"], pose_wait_s=values["pose_wait_s"],

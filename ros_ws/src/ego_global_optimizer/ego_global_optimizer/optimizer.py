@@ -24,10 +24,12 @@ Per segment of ``segment_length`` frames (10):
 
 The variable of either stage is the prior's latent (``variable="latent"``), or the joints
 themselves (``variable="joints"``: the "without motion prior" ablation, or with a GMM prior that
-adds its negative log-likelihood, weighted by lambda_P). LBFGS with a strong-Wolfe line search,
-as the release, but far fewer iterations: by default two, from the prior's encoding of the
-estimates, which has removed most of their noise already; more iterations fit the latent back
-toward the estimates' lasting errors (docs/benchmark.md, "Weights").
+adds its negative log-likelihood, weighted by lambda_P). The release runs LBFGS with a
+strong-Wolfe line search for many iterations; here, by default, one steepest-descent step from the
+prior's encoding of the estimates, which has removed most of their noise already, its length
+LBFGS's first step's, shortened where that overshoots (``line_search="secant"``). More iterations
+fit the latent back toward the estimates' lasting errors, and the strong-Wolfe search's branches
+make its result jump on float noise (docs/benchmark.md, "Weights").
 
 :class:`SequenceOptimizer` cuts a stream into segments with ``overlap`` shared frames, averages
 the overlap, filters the stitched result over time (the release's Gaussian, here within the
@@ -86,9 +88,12 @@ class OptimizerConfig:
     global_stage: bool = True
     variable: str = "latent"          # latent | joints
     reprojection: str = "heatmap"     # heatmap | joints
-    # LBFGS iterations per stage and segment, chosen on val for the shipped estimator: 2 beat 3
-    # on all three MPJPEs, and 1 by 0.1 mm on their mean (docs/benchmark.md, "Weights").
-    iterations: int = 2
+    # Descent iterations per stage and segment, and their step (``_minimise``): chosen on val for
+    # the shipped estimator, one secant step beat torch's LBFGS with its strong-Wolfe line search
+    # (the release's, 2 iterations) by 0.12 mm on the mean of the three MPJPEs, and 2 secant steps
+    # by 0.03 mm (docs/benchmark.md, "Weights"); and its result does not branch on float noise.
+    iterations: int = 1
+    line_search: str = "secant"       # secant | strong_wolfe
     # Per stage and window in the sliding mode (sliding.py): warm-started, one goes most of the way
     # (oracle, demo clip: Global MPJPE +2.4 % against 3) for 24 % less time per window.
     sliding_iterations: int = 1
@@ -107,7 +112,7 @@ class OptimizerConfig:
         if not 0 <= self.overlap < self.segment_length:
             raise ValueError(f"overlap must be in [0, {self.segment_length}) frames (got {self.overlap})")
         for name, allowed in (("variable", ("latent", "joints")), ("reprojection", ("heatmap", "joints")),
-                              ("scale_mode", ("metric", "body"))):
+                              ("scale_mode", ("metric", "body")), ("line_search", ("secant", "strong_wolfe"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)} (got {getattr(self, name)!r})")
         for name in ("iterations", "sliding_iterations"):
@@ -176,8 +181,12 @@ class SegmentInputs:
     warm_start: bool = False
 
 
-def _minimise(variable, decode, energy, iterations):
-    """The decoded segment, detached, after ``iterations`` LBFGS iterations on energy(decode(variable))."""
+def _minimise(variable, decode, energy, iterations, line_search):
+    """The decoded segment, detached, after ``iterations`` descent iterations on
+    energy(decode(variable)): :func:`_secant_steps`, or torch's LBFGS with its strong-Wolfe line
+    search (the release's), whose single iteration :func:`_first_lbfgs_step` takes at less cost."""
+    if line_search == "secant":
+        return _secant_steps(variable, decode, energy, iterations)
     if iterations == 1:
         return _first_lbfgs_step(variable, decode, energy)
     optimiser = torch.optim.LBFGS([variable], lr=1.0, max_iter=iterations, history_size=10,
@@ -191,6 +200,30 @@ def _minimise(variable, decode, energy, iterations):
     optimiser.step(closure)
     with torch.no_grad():
         return decode(variable).detach()  # detached from the variable itself when decode is the identity
+
+
+def _secant_steps(variable, decode, energy, steps):
+    """``steps`` steepest-descent steps, each LBFGS's first step length t0 = min(1, 1/|g|_1),
+    shortened to the minimum of the quadratic through the slopes at 0 and t0 where t0 overshoots
+    it (the slope there has turned positive): t = t0 / max(1, 1 - g(t0).g / g.g). The step is a
+    continuous function of the inputs, where the strong-Wolfe search's accept, extrapolate and zoom
+    branches are not: on the demo clip, estimates perturbed by 1e-9 m moved one segment of its
+    result by 9.9 mm, and by 0.0003 mm with this step (docs/benchmark.md, "Weights")."""
+    for _ in range(steps):
+        value = energy(decode(variable))
+        gradient, = torch.autograd.grad(value, variable)
+        squared_norm = float((gradient * gradient).sum())
+        # LBFGS's own tests for a stationary start (tolerance_grad, tolerance_change)
+        if float(gradient.abs().max()) <= 1e-7 or squared_norm < 1e-9:
+            break
+        step = min(1.0, 1.0 / float(gradient.abs().sum()))
+        trial = (variable.detach() - step * gradient).requires_grad_(True)
+        trial_gradient, = torch.autograd.grad(energy(decode(trial)), trial)
+        slope_ratio = float((trial_gradient * gradient).sum()) / squared_norm
+        with torch.no_grad():
+            variable -= step / max(1.0, 1.0 - slope_ratio) * gradient
+    with torch.no_grad():
+        return decode(variable).detach()
 
 
 def _first_lbfgs_step(variable, decode, energy):
@@ -271,7 +304,7 @@ class SegmentOptimizer:
                 total = total + w.continuity * squared_distance(x[:overlap], inputs.previous_local)
             return total
 
-        return _minimise(variable, decode, energy, config.iterations)
+        return _minimise(variable, decode, energy, config.iterations, config.line_search)
 
     def optimise_global(self, local, inputs):
         """World poses (T, 15, 3) of optimised local poses (T, 15, 3)."""
@@ -296,7 +329,7 @@ class SegmentOptimizer:
                 total = total + w.continuity * squared_distance(x[:overlap], inputs.previous_world)
             return total
 
-        return _minimise(variable, decode, energy, self.config.iterations)
+        return _minimise(variable, decode, energy, self.config.iterations, self.config.line_search)
 
     def optimise(self, inputs, global_stage=True):
         """(local (T, 15, 3), world (T, 15, 3), local_ms, global_ms) of one segment; the global
