@@ -236,7 +236,7 @@ class PoseEstimator:
     radially symmetric fisheye an exact camera motion, the one training mirrors with), and the
     mirrored outputs, flipped back with left and right swapped, are averaged with the plain ones:
     heatmaps and distances. Twice the network's work per frame, for the error of two views
-    (the shipped network on val: MPJPE 100.5 -> 95.4 mm, PA-MPJPE 95.9 -> 91.6). Off by default
+    (the shipped network on val: MPJPE 99.1 -> 94.8 mm, PA-MPJPE 94.1 -> 91.1). Off by default
     (:data:`FLIP_TEST`) in :func:`load_estimator`, the node and the commands.
     """
 
