@@ -32,7 +32,7 @@ Three kinds of model:
 
 Every kind gives the same :class:`EstimatorOutput`: heatmaps resampled onto the Mo2Cap2 64x64
 grid where a model's grid differs (the optimiser's reprojection term reads that grid), joints in
-Mo2Cap2 order, and the local pose from each model-native heatmap's sub-cell peak (:func:`network.decode`).
+Mo2Cap2 order, and the local pose from each model-native heatmap's mean ray (:func:`network.heatmap_rays`).
 """
 
 import time
@@ -47,7 +47,7 @@ import yaml
 from ego_msgs_py.crop import MO2CAP2_CROP, CropGeometry
 from ego_msgs_py.skeleton import JOINT_INDEX, JOINT_NAMES, MIRROR, NUM_JOINTS
 
-from .network import NORM_MEAN, NORM_STD, decode, image_batch, load_model, peak_rays, prepare_for_inference
+from .network import NORM_MEAN, NORM_STD, cell_rays, decode, heatmap_rays, image_batch, load_model, prepare_for_inference
 from .output import EstimatorOutput
 
 MODELS = Path(__file__).resolve().parent / "models"
@@ -251,6 +251,7 @@ class PoseEstimator:
         self._map_mirror = self._mirror(crop.fisheye_to_grid(centre, crop.heatmap_size)[0])
         self._reorder = [description.joints.index(n) for n in JOINT_NAMES]
         self._same_grid = crop == MO2CAP2_CROP
+        self._rays = cell_rays(camera, crop, crop.heatmap_size)  # what each heatmap cell looks along
         if not self._same_grid:  # where each Mo2Cap2 heatmap cell centre falls on the model's grid
             xy = crop.fisheye_to_grid(MO2CAP2_CROP.grid_centres(MO2CAP2_CROP.heatmap_size), crop.heatmap_size)
             self._remap = xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32)
@@ -347,14 +348,15 @@ class PoseEstimator:
 
     def _decode(self, maps, dist):
         d, crop = self.description, self.description.crop
-        if d.distance_kind == "depth":
-            uv, _ = crop.heatmap_peaks(np.maximum(maps, 0.0))
-            uv[~np.isfinite(uv).all(-1)] = (self.camera.cx, self.camera.cy)
-            dist = dist / np.maximum(self.camera.rays(uv)[..., 2], MIN_RAY_Z)
-        if self._same_grid:
-            return decode(maps, dist, self.camera, crop)
+        if self._same_grid and d.distance_kind == "distance":
+            return decode(maps, dist, self.camera, crop, self._rays)
         maps = np.maximum(maps, 0.0)
-        local, confidence = peak_rays(maps, dist, self.camera, crop)
+        rays = heatmap_rays(maps, self._rays, self.camera)
+        if d.distance_kind == "depth":
+            dist = dist / np.maximum(rays[..., 2], MIN_RAY_Z)
+        local, confidence = rays * dist[..., None], crop.heatmap_peaks(maps)[1]
+        if self._same_grid:
+            return EstimatorOutput(heatmaps=maps, local_pose=local, confidence=confidence)
         resampled = np.stack([[cv2.remap(m, *self._remap, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
                                for m in frame] for frame in maps])
         return EstimatorOutput(heatmaps=resampled, local_pose=local, confidence=confidence)

@@ -3,7 +3,8 @@
 A 256x256 Mo2Cap2 crop of the fisheye frame (:data:`ego_msgs_py.crop.MO2CAP2_CROP`) goes in;
 15 joint heatmaps on the 64x64 grid over the crop and each joint's Euclidean distance from the
 camera (metres) come out. :func:`decode` turns them into an :class:`EstimatorOutput`: the local
-3D pose is each heatmap peak's viewing ray times its distance (Mo2Cap2's initial 3D pose).
+3D pose is each heatmap's mean viewing ray times its distance (Mo2Cap2's initial 3D pose takes the
+peak's ray; :func:`heatmap_rays` says why the mean).
 
 Architecture (:data:`DEFAULT_CONFIG`)
 -------------------------------------
@@ -337,15 +338,16 @@ def image_batch(images, crop=MO2CAP2_CROP):
     return out
 
 
-def decode(heatmaps, distances, camera, crop=MO2CAP2_CROP):
+def decode(heatmaps, distances, camera, crop=MO2CAP2_CROP, rays=None):
     """Network outputs -> :class:`EstimatorOutput`.
 
     ``heatmaps`` (B, 15, 64, 64) and ``distances`` (B, 15) metres, tensors or arrays. Heatmaps are
-    floored at 0 (a linear head can dip below); each joint's peak (sub-cell, ``crop.heatmap_peaks``)
-    is unprojected along its viewing ray to its distance; confidence is the peak value. A joint
-    whose heatmap has no positive value (not found) gets confidence 0 and the optical axis ray (the
-    calibration's image centre, ``camera.cx, camera.cy``) times its distance, so the local pose is
-    always finite where the distance is.
+    floored at 0 (a linear head can dip below); each joint's mean ray (:func:`heatmap_rays`) is
+    scaled to its distance; confidence is the heatmap's sub-cell peak value
+    (``crop.heatmap_peaks``). A joint whose heatmap has no positive value (not found) gets
+    confidence 0 and the optical axis ray (the calibration's image centre, ``camera.cx,
+    camera.cy``) times its distance, so the local pose is always finite where the distance is.
+    ``rays``: :func:`cell_rays` of ``camera`` and ``crop``, where the caller keeps them.
     """
     maps = heatmaps.detach().cpu().numpy() if isinstance(heatmaps, torch.Tensor) else np.asarray(heatmaps)
     dist = distances.detach().cpu().numpy() if isinstance(distances, torch.Tensor) else np.asarray(distances)
@@ -355,13 +357,33 @@ def decode(heatmaps, distances, camera, crop=MO2CAP2_CROP):
                          f"got {maps.shape}")
     if dist.shape != maps.shape[:2]:
         raise ValueError(f"distances must have shape {maps.shape[:2]}, got {dist.shape}")
-    return EstimatorOutput(maps, *peak_rays(maps, dist, camera, crop))
+    rays = cell_rays(camera, crop, crop.heatmap_size) if rays is None else rays
+    directions = heatmap_rays(maps, rays, camera)
+    return EstimatorOutput(maps, directions * dist.astype(np.float64)[..., None], crop.heatmap_peaks(maps)[1])
 
 
-def peak_rays(maps, distances, camera, crop=MO2CAP2_CROP):
-    """Floored heatmaps (B, J, S, S) on ``crop``'s grid and distances (B, J) -> (local pose
-    (B, J, 3), confidence (B, J)) as :func:`decode` describes."""
-    uv, confidence = crop.heatmap_peaks(maps)
-    missing = ~np.isfinite(uv).all(axis=-1)
-    uv[missing] = (camera.cx, camera.cy)
-    return camera.unproject(uv, np.asarray(distances, dtype=np.float64)), confidence
+# The power of the heatmap values that weigh each cell's ray (chosen on val; docs/estimator.md).
+RAY_WEIGHT_POWER = 2
+
+
+def cell_rays(camera, crop, size):
+    """Unit viewing rays (size * size, 3) of the cell centres of a ``size`` grid over ``crop``."""
+    return camera.rays(crop.grid_centres(size).reshape(-1, 2))
+
+
+def heatmap_rays(maps, rays, camera):
+    """Floored heatmaps (B, J, S, S) and their grid's :func:`cell_rays` -> each joint's unit ray
+    (B, J, 3): the mean of the cell rays weighted by the squared heatmap, renormalised; the optical
+    axis ray where a heatmap has no positive value.
+
+    The heatmaps are trained to Gaussians by squared error, so where a joint is ambiguous (hidden
+    behind the body, say) a map spreads over the places it may be, and its mean ray is nearer the
+    truth on average than its highest peak. On the val split (shipped network, Mo2Cap2 rig) the
+    peak's ray gave MPJPE 99.1 / PA-MPJPE 94.1 mm and the squared map's mean 97.0 / 90.8; the map
+    itself 100.1 / 92.6 (its broad floor pulls every joint inward), its cube 97.0 / 91.1.
+    """
+    weights = maps.reshape(maps.shape[:-2] + (-1,)).astype(np.float64) ** RAY_WEIGHT_POWER
+    mean = weights @ rays
+    norm = np.linalg.norm(mean, axis=-1, keepdims=True)
+    axis = camera.rays(np.array([camera.cx, camera.cy]))
+    return np.where(norm > 0, mean / np.where(norm > 0, norm, 1.0), axis)
