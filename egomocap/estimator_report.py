@@ -26,7 +26,8 @@ import cv2
 import numpy as np
 
 from ego_msgs_py.skeleton import DRAW_EDGES
-from ego_pose_estimator.estimator import FLIP_TEST, load_estimator
+from ego_pose_estimator.estimator import DECODING, FLIP_TEST, load_estimator
+from ego_pose_estimator.network import DECODINGS
 from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS, RenderCache, build_cache
 from egomocap.train_estimator import predict, validation_figures
 
@@ -74,21 +75,22 @@ def train_cache_calibration(train_cache, calibrations):
     return matching[0]
 
 
-def train_render_figures(model, train_cache, calibration, frames, flip_test=FLIP_TEST, seed=1):
+def train_render_figures(model, train_cache, calibration, frames, flip_test=FLIP_TEST, seed=1, decoding=DECODING):
     """The validation figures of ``model`` on ``frames`` train renders of a train-estimator cache
     (drawn with ``calibration``), sampled with ``seed``."""
     from ego_msgs_py.fisheye import FisheyeCamera
 
     cache = RenderCache.load(train_cache, "train")
     indices = np.sort(np.random.default_rng(seed).choice(len(cache), min(frames, len(cache)), replace=False))
-    estimator = load_estimator(model, FisheyeCamera.from_file(calibration), flip_test=flip_test)
+    estimator = load_estimator(model, FisheyeCamera.from_file(calibration), flip_test=flip_test, decoding=decoding)
     local, uv, confidence = predict(estimator, cache, indices)
     figures = validation_figures(local, uv, cache.labels, indices, estimator.crop, confidence)
     return {"cache": str(train_cache), "calibration": Path(calibration).name, **figures}
 
 
 def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictures=6, progress=print,
-                     renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, train_cache=None, train_frames=1440):
+                     renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, train_cache=None, train_frames=1440,
+                     decoding=DECODING):
     """Figures and pictures of ``model`` on the val split rendered with each of ``calibrations``
     (and with ``train_cache``, on ``train_frames`` of those train renders: :func:`train_render_figures`)."""
     from ego_msgs_py.fisheye import FisheyeCamera
@@ -97,11 +99,12 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     report, rows = {"model": str(model), "split": "val", "renderer": renderer, "flip_test": flip_test,
+                    "decoding": decoding,
                     "calibrations": {}}, []
     indices = None
     for calibration in calibrations:
         name = Path(calibration).stem
-        estimator = load_estimator(model, FisheyeCamera.from_file(calibration), flip_test=flip_test)
+        estimator = load_estimator(model, FisheyeCamera.from_file(calibration), flip_test=flip_test, decoding=decoding)
         if estimator.crop.input_size != 256:
             raise ValueError(f"{model}: the report renders 256x256 crops; this model takes {estimator.crop.input_size}")
         cache = build_cache(dataset, calibration, Path(cache_dir) / name, "val", looks=1, jobs=jobs, progress=progress,
@@ -120,10 +123,12 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
                                 f"MPJPE {figures['mpjpe_mm']:.0f} mm, PA-MPJPE {figures['pa_mpjpe_mm']:.0f} mm "
                                 "(green: truth, magenta: estimate)"))
     if train_cache is not None:
-        report["train_renders"] = train_render_figures(model, train_cache, train_calibration, train_frames, flip_test)
+        report["train_renders"] = train_render_figures(model, train_cache, train_calibration, train_frames, flip_test,
+                                                       decoding=decoding)
     cv2.imwrite(str(out / "ESTIMATOR_val.png"), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
     (out / "ESTIMATOR.json").write_text(json.dumps(report, indent=2))
-    lines = [f"Estimator `{Path(str(model)).name}`{' with the flip test' if flip_test else ''} on the val split "
+    lines = [f"Estimator `{Path(str(model)).name}`{' with the flip test' if flip_test else ''}"
+             f"{' decoding mean rays' if decoding == 'mean' else ''} on the val split "
              f"({len(cache)} rendered frames per camera)", "",
              "| calibration | " + " | ".join(label for _, label, _ in TABLE_KEYS) + " |",
              "|---" * (len(TABLE_KEYS) + 1) + "|"]
@@ -160,6 +165,8 @@ def add_estimator_report_command(commands):
                         help="val renders: anny meshes (the shipped model's training data) or capsule bodies")
     parser.add_argument("--flip-test", action=argparse.BooleanOptionalAction, default=FLIP_TEST,
                         help="also run each frame mirrored and average (the estimator node's flip_test; default off)")
+    parser.add_argument("--decoding", choices=DECODINGS, default=DECODING,
+                        help="each joint's ray: its heatmap's peak (default) or mean (the estimator node's decoding)")
     parser.add_argument("--train-cache", help="the --cache of a train-estimator run: also the figures on a sample "
                                               "of its train renders (seen against unseen poses)")
     parser.add_argument("--train-frames", type=int, default=1440, help="train renders sampled (default 1440)")
@@ -176,5 +183,6 @@ def _run_estimator_report(args):
     if args.train_frames < 1:
         raise ValueError("--train-frames must be at least 1")
     estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs, renderer=args.renderer,
-                     flip_test=args.flip_test, train_cache=args.train_cache, train_frames=args.train_frames)
+                     flip_test=args.flip_test, train_cache=args.train_cache, train_frames=args.train_frames,
+                     decoding=args.decoding)
     print((Path(args.out) / "ESTIMATOR.md").read_text(), end="")

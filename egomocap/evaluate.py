@@ -33,7 +33,8 @@ import numpy as np
 import ego_global_optimizer
 from ego_global_optimizer.priors import WINDOW
 from ego_msgs_py.transforms import apply_transform
-from ego_pose_estimator.estimator import FLIP_TEST
+from ego_pose_estimator.estimator import DECODING, FLIP_TEST
+from ego_pose_estimator.network import DECODINGS
 from egomocap.dataset import FPS, SPLITS, egocentric_clip, slam_seed, split_of
 from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS
 from egomocap.headcam import HeadCamera
@@ -197,9 +198,9 @@ def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise()):
 
 
 def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, slam_noise=SlamNoise(),
-                 max_frames=None, renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST):
+                 max_frames=None, renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, decoding=DECODING):
     """The inputs every method shares for one mocap file, or None if its performer is not in ``split``
-    (``flip_test``: a network estimator's, :class:`~ego_pose_estimator.estimator.PoseEstimator`)."""
+    (``flip_test``, ``decoding``: a network estimator's, :class:`~ego_pose_estimator.estimator.PoseEstimator`)."""
     from ego_msgs_py.fisheye import FisheyeCamera
     from egomocap.oracle import oracle_estimates, sequence_visibility
     from egomocap.render import FisheyeRenderer
@@ -223,8 +224,8 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
         estimate = oracle_estimates(local, visible, in_circle, camera, seed=seed, name=clip.name)
         estimator_ms = 1000.0 * (time.perf_counter() - start) / len(local)
     else:
-        estimate, estimator_ms = rendered_estimates(cached_estimator(estimator, calibration, flip_test=flip_test),
-                                                    clip, seed)
+        estimate, estimator_ms = rendered_estimates(cached_estimator(estimator, calibration, flip_test=flip_test,
+                                                                     decoding=decoding), clip, seed)
     return ClipInputs(clip.name, clip_split, clip.gt_global, local, estimate.heatmaps, estimate.local_pose,
                       clip.slam.cam_to_world, cam_to_world, estimator_ms)
 
@@ -232,15 +233,16 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
 _ESTIMATORS = {}
 
 
-def cached_estimator(model, calibration, threads=None, flip_test=FLIP_TEST):
+def cached_estimator(model, calibration, threads=None, flip_test=FLIP_TEST, decoding=DECODING):
     """The :class:`~ego_pose_estimator.estimator.PoseEstimator` of ``model`` for ``calibration``,
     loaded once per process."""
     from ego_msgs_py.fisheye import FisheyeCamera
     from ego_pose_estimator.estimator import load_estimator
 
-    key = (str(model), str(calibration), flip_test)
+    key = (str(model), str(calibration), flip_test, decoding)
     if key not in _ESTIMATORS:
-        _ESTIMATORS[key] = load_estimator(model, FisheyeCamera.from_file(calibration), threads, flip_test=flip_test)
+        _ESTIMATORS[key] = load_estimator(model, FisheyeCamera.from_file(calibration), threads, flip_test=flip_test,
+                                          decoding=decoding)
     return _ESTIMATORS[key]
 
 
@@ -476,11 +478,11 @@ def estimator_error(inputs):
     return {"mpjpe_mm": mpjpe, "squared_error_m2": squared, "persistent_squared_error_m2": persistent}
 
 
-def _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test):
-    key = (path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test)
+def _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test, decoding):
+    key = (path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test, decoding)
     if key not in _INPUTS:
         _INPUTS[key] = prepare_clip(path, calibration, split, estimator, seed, SlamNoise(scale=slam_scale),
-                                    max_frames=max_frames, renderer=renderer, flip_test=flip_test)
+                                    max_frames=max_frames, renderer=renderer, flip_test=flip_test, decoding=decoding)
     return _INPUTS[key]
 
 
@@ -488,7 +490,7 @@ def _evaluate_clips_job(job):
     """Clips x candidate settings, every method: the worker of :class:`ClipEvaluator` (top level,
     for processes). Returns, per candidate, the list of per-clip results."""
     (paths, calibration, split, estimator, seed, methods, candidates, threads, max_frames, slam_scale, renderer,
-     flip_test, keep) = job
+     flip_test, decoding, keep) = job
     import torch
     from ego_msgs_py.fisheye import FisheyeCamera
 
@@ -497,7 +499,8 @@ def _evaluate_clips_job(job):
     priors = Priors()
     per_candidate = [[] for _ in candidates]
     for path in paths:
-        inputs = _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test)
+        inputs = _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test,
+                              decoding)
         if inputs is None:
             continue
         error = estimator_error(inputs)
@@ -527,11 +530,11 @@ class ClipEvaluator:
     worker, so results do not depend on ``jobs``)."""
 
     def __init__(self, files, calibration, split="all", estimator="oracle", seed=0, jobs=1, max_frames=None,
-                 slam_scale=1.0, renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST):
+                 slam_scale=1.0, renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, decoding=DECODING):
         _check_renderer(renderer)
         self.files, self.calibration, self.split = [str(f) for f in files], str(calibration), split
         self.estimator, self.seed, self.jobs, self.max_frames = estimator, seed, max(1, jobs), max_frames
-        self.slam_scale, self.renderer, self.flip_test = slam_scale, renderer, flip_test
+        self.slam_scale, self.renderer, self.flip_test, self.decoding = slam_scale, renderer, flip_test, decoding
         self.threads = 1  # per worker: results do not depend on jobs (thread count changes float sums)
         self.pool = ProcessPoolExecutor(max_workers=self.jobs) if self.jobs > 1 else None
         self.groups = [self.files[i::self.jobs] for i in range(self.jobs)]
@@ -546,7 +549,8 @@ class ClipEvaluator:
     def run(self, methods, candidates, keep_predictions=False):
         """Per candidate settings: the per-clip results, in file order."""
         jobs = [(group, self.calibration, self.split, self.estimator, self.seed, tuple(methods), list(candidates),
-                 self.threads, self.max_frames, self.slam_scale, self.renderer, self.flip_test, keep_predictions)
+                 self.threads, self.max_frames, self.slam_scale, self.renderer, self.flip_test, self.decoding,
+                 keep_predictions)
                 for group in self.groups if group]
         outputs = list(self.pool.map(_evaluate_clips_job, jobs) if self.pool else map(_evaluate_clips_job, jobs))
         order = {path: i for i, path in enumerate(self.files)}
@@ -578,7 +582,7 @@ def tuning_objective(table, method="ours"):
 # --------------------------------------------------------------------------------- report
 
 def build_report(results, methods, calibration, estimator, settings, seed, slam_scale=1.0, renderer=DEFAULT_RENDERER,
-                 flip_test=FLIP_TEST):
+                 flip_test=FLIP_TEST, decoding=DECODING):
     table = aggregate(results, methods)
     segment_ms = [ms for r in results for ms in r["timings"].get("ours", [])]
     report = {
@@ -588,6 +592,7 @@ def build_report(results, methods, calibration, estimator, settings, seed, slam_
         "methods": table,
         "estimator": estimator,
         "flip_test": flip_test,
+        "decoding": decoding,
         "renderer": renderer,
         "timing": {
             "optimizer_ms_per_segment": float(np.median(segment_ms)) if segment_ms else None,
@@ -627,7 +632,8 @@ def build_report(results, methods, calibration, estimator, settings, seed, slam_
 def markdown_table(report):
     """The report as Markdown: methods x metrics, with the paper's figures beside ours."""
     lines = [f"Benchmark: {len(report['clips'])} clips, {report['frames']} frames, estimator: "
-             f"{report['estimator']}{' with the flip test' if report.get('flip_test') else ''}, "
+             f"{report['estimator']}{' with the flip test' if report.get('flip_test') else ''}"
+             f"{' decoding mean rays' if report.get('decoding') == 'mean' else ''}, "
              f"calibration: {Path(report['calibration']).name}, "
              f"renderer: {report['renderer']}", "",
              "| method | Global MPJPE (mm) | PA-MPJPE (mm) | BA-MPJPE (mm) | accel. error (m/s²) | foot skate (mm/frame) "
@@ -802,6 +808,9 @@ def add_eval_commands(commands):
         parser.add_argument("--flip-test", action=argparse.BooleanOptionalAction, default=FLIP_TEST,
                             help="run a network estimator also on each frame mirrored and average (the estimator "
                                  "node's flip_test; default off)")
+        parser.add_argument("--decoding", choices=DECODINGS, default=DECODING,
+                            help="each joint's ray: its heatmap's peak (default) or mean (the estimator node's "
+                                 "decoding)")
         if name == "eval":
             parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
             parser.add_argument("--save-predictions", metavar="DIR", help="one <clip>.npz per clip: gt_global + each method")
@@ -828,6 +837,8 @@ def _common(args):
         raise ValueError(f"--jobs must be at least 1 (got {args.jobs})")
     if args.estimator == "oracle" and args.flip_test:
         raise ValueError("--flip-test runs a network twice; the oracle estimator has none")
+    if args.estimator == "oracle" and args.decoding != DECODING:
+        raise ValueError("--decoding decodes a network's heatmaps; the oracle estimator has none")
     if args.estimator != "oracle":
         cached_estimator(args.estimator, calibration)  # a bad model file stops here, before any worker starts
     return calibration, select_clips(args.mocap, args.split), args.split
@@ -851,10 +862,10 @@ def _run_eval(args):
     settings = replace(settings, optimizer=replace(settings.optimizer, scale_mode=args.scale_mode))
     methods = list(dict.fromkeys(args.methods))
     with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames,
-                       args.slam_scale, args.renderer, args.flip_test) as evaluator:
+                       args.slam_scale, args.renderer, args.flip_test, args.decoding) as evaluator:
         results = evaluator.run(methods, [settings], keep_predictions=True)[0]
     report = build_report(results, methods, calibration, args.estimator, settings, args.seed, args.slam_scale,
-                          args.renderer, args.flip_test)
+                          args.renderer, args.flip_test, args.decoding)
     markdown = write_outputs(report, results, args.out, args.save_predictions)
     print(markdown.read_text(), end="")
 
@@ -863,11 +874,12 @@ def _run_tune(args):
     calibration, files, split = _common(args)
     start = time.perf_counter()
     with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames,
-                       renderer=args.renderer, flip_test=args.flip_test) as evaluator:
+                       renderer=args.renderer, flip_test=args.flip_test, decoding=args.decoding) as evaluator:
         settings, record = tune(evaluator, start=load_settings(args.start), sweeps=args.sweeps)
         clips = sorted({r["name"] for r in evaluator.run(["slam"], [settings])[0]})
     out = {"settings": asdict(settings), "tuned_on": {"split": split, "clips": clips},
-           "estimator": args.estimator, "flip_test": args.flip_test, "renderer": args.renderer, "seed": args.seed, "seconds": round(time.perf_counter() - start, 1),
+           "estimator": args.estimator, "flip_test": args.flip_test, "decoding": args.decoding,
+           "renderer": args.renderer, "seed": args.seed, "seconds": round(time.perf_counter() - start, 1),
            "candidates": record}
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(json.dumps(out["settings"], indent=2))

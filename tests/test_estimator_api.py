@@ -115,6 +115,23 @@ def test_yaml_describes_colour_layout_joint_order_depth_and_grid(camera, frames,
     np.testing.assert_allclose(means[0], expected, rtol=1e-4)
 
 
+def test_mean_decoding_changes_only_the_rays(network_file, camera, frames):
+    peak = load_estimator(network_file, camera).estimate(frames)
+    mean = load_estimator(network_file, camera, decoding="mean").estimate(frames)
+    np.testing.assert_array_equal(mean.heatmaps, peak.heatmaps)
+    np.testing.assert_array_equal(mean.confidence, peak.confidence)
+    np.testing.assert_allclose(np.linalg.norm(mean.local_pose, axis=-1), np.linalg.norm(peak.local_pose, axis=-1))
+    # The default's rays are the heatmap peaks' (Mo2Cap2's decoding; this untrained network's peaks
+    # in the crop's corners lie beyond the lens' calibrated circle); the mean's lie elsewhere.
+    peaks = MO2CAP2_CROP.heatmap_peaks(peak.heatmaps)[0]
+    inside = camera.inside_circle(peaks)
+    assert inside.sum() >= 10
+    np.testing.assert_allclose(camera.project(peak.local_pose)[inside], peaks[inside], atol=1e-6)
+    assert np.abs(camera.project(mean.local_pose) - camera.project(peak.local_pose)).max() > 1.0
+    with pytest.raises(ValueError, match="decoding must be one of peak, mean .*got 'centroid'"):
+        load_estimator(network_file, camera, decoding="centroid")
+
+
 @pytest.mark.parametrize("edit, message", [
     (lambda d: d.pop("format"), "'format' is None"),
     (lambda d: d.update(format="caffe"), "'format' is 'caffe'"),

@@ -128,10 +128,12 @@ def test_decode_inverts_gaussian_heatmaps_of_a_real_clip(walk, camera):
     out = decode(torch.from_numpy(heatmaps), torch.from_numpy(distances), camera)
     assert isinstance(out, EstimatorOutput)
     assert out.local_pose.shape == (72, 15, 3) and out.local_pose.dtype == np.float64
-    # Within 1 mm: a Gaussian's mean ray is off its centre's only by the lens' curvature across it.
     np.testing.assert_allclose(out.local_pose, walk, atol=1e-3)
+    assert np.abs(out.local_pose - walk).max() < 1e-4  # in fact far better than the 1 mm asked
     np.testing.assert_allclose(out.confidence, 1.0, atol=1e-5)
     np.testing.assert_array_equal(out.heatmaps, heatmaps)
+    # Within 1 mm too: a Gaussian's mean ray is off its centre's only by the lens' curvature across it.
+    np.testing.assert_allclose(decode(heatmaps, distances, camera, decoding="mean").local_pose, walk, atol=1e-3)
 
 
 @pytest.mark.parametrize("second", [1.0, 0.5])
@@ -142,7 +144,7 @@ def test_decode_takes_the_mean_ray_of_a_two_peaked_heatmap(walk, camera, second)
     other = first + np.stack([96.0 * np.sign(camera.cx - first[:, 0]), np.zeros(15)], -1)  # 6 cells inward
     maps = MO2CAP2_CROP.gaussian_heatmaps(first, sigma_cells=1.5) \
         + second * MO2CAP2_CROP.gaussian_heatmaps(other, sigma_cells=1.5)
-    out = decode(maps[None], np.ones((1, 15)), camera)
+    out = decode(maps[None], np.ones((1, 15)), camera, decoding="mean")
     expected = camera.rays(first) + second ** RAY_WEIGHT_POWER * camera.rays(other)
     expected /= np.linalg.norm(expected, axis=-1, keepdims=True)
     angle = np.degrees(np.arccos(np.clip((out.local_pose[0] * expected).sum(-1), -1.0, 1.0)))

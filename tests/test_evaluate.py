@@ -124,11 +124,22 @@ def test_shipped_estimator_is_the_default_and_sees_the_rendered_frames(tmp_path)
     assert flip_report["flip_test"] is True and "shipped with the flip test" in flipped.with_suffix(".md").read_text()
     assert flip_report["methods"]["slam"] != report["methods"]["slam"]
     assert flip_report["methods"]["slam"]["pa_mpjpe_mm"] < 110
+    assert report["decoding"] == "peak"
+
+    # The mean rays: the same frames and heatmaps, other local poses.
+    mean = tmp_path / "MEAN.json"
+    assert main(["eval", "--mocap", str(WALK), "--out", str(mean), "--max-frames", "30", "--jobs", "1",
+                 "--calibration", str(CALIBRATIONS["mo2cap2"]), "--methods", "slam", "--decoding", "mean"]) == 0
+    mean_report = json.loads(mean.read_text())
+    assert mean_report["decoding"] == "mean" and "shipped decoding mean rays" in mean.with_suffix(".md").read_text()
+    assert mean_report["methods"]["slam"] != report["methods"]["slam"]
+    assert mean_report["methods"]["slam"]["pa_mpjpe_mm"] < 110
 
 
-def test_the_flip_test_needs_a_network(tmp_path, capsys):
+@pytest.mark.parametrize("option", [["--flip-test"], ["--decoding", "mean"]])
+def test_the_flip_test_and_the_decoding_need_a_network(option, tmp_path, capsys):
     assert main(["eval", "--mocap", str(WALK), "--out", str(tmp_path / "R.json"), "--estimator", "oracle",
-                 "--flip-test"]) == 2
+                 *option]) == 2
     assert "the oracle estimator has none" in capsys.readouterr().err
 
 

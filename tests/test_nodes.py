@@ -197,6 +197,7 @@ def test_config_file_holds_exactly_the_node_defaults(package):
 
 
 def test_the_estimator_node_runs_the_estimator_as_the_api_and_commands_do():
-    from ego_pose_estimator.estimator import FLIP_TEST
+    from ego_pose_estimator.estimator import DECODING, FLIP_TEST
 
     assert ESTIMATOR_DEFAULTS["flip_test"] is FLIP_TEST
+    assert ESTIMATOR_DEFAULTS["decoding"] == DECODING

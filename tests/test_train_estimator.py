@@ -176,6 +176,15 @@ def test_short_training_run_writes_a_loadable_model_and_resumes(tiny_dataset, tm
     picture = cv2.imread(str(report / "ESTIMATOR_val.png"))
     assert picture.shape[0] == 2 * (384 + 36) and picture.shape[1] == 6 * 384
 
+    # The same renders, each joint on its heatmap's mean ray.
+    mean = tmp_path / "mean"
+    assert main(["estimator-report", "--data", str(tiny_dataset), "--model", str(out / "estimator.pt"),
+                 "--out", str(mean), "--cache", str(cache), "--jobs", "1", "--decoding", "mean",
+                 "--calibration", str(CALIBRATIONS["mo2cap2"])]) == 0
+    mean_report = json.loads((mean / "ESTIMATOR.json").read_text())
+    assert mean_report["decoding"] == "mean" and "decoding mean rays" in (mean / "ESTIMATOR.md").read_text()
+    assert mean_report["calibrations"]["mo2cap2_rig_fisheye"]["mpjpe_mm"] != figures["mo2cap2_rig_fisheye"]["mpjpe_mm"]
+
 
 def test_the_same_dataset_made_elsewhere_resumes_the_same_run(tiny_dataset, tmp_path):
     from egomocap.train_estimator import dataset_identity

@@ -32,7 +32,8 @@ Three kinds of model:
 
 Every kind gives the same :class:`EstimatorOutput`: heatmaps resampled onto the Mo2Cap2 64x64
 grid where a model's grid differs (the optimiser's reprojection term reads that grid), joints in
-Mo2Cap2 order, and the local pose from each model-native heatmap's mean ray (:func:`network.heatmap_rays`).
+Mo2Cap2 order, and the local pose from each model-native heatmap's sub-cell peak, or its mean ray
+(``decoding``; :func:`network.joint_rays`).
 """
 
 import time
@@ -47,7 +48,8 @@ import yaml
 from ego_msgs_py.crop import MO2CAP2_CROP, CropGeometry
 from ego_msgs_py.skeleton import JOINT_INDEX, JOINT_NAMES, MIRROR, NUM_JOINTS
 
-from .network import NORM_MEAN, NORM_STD, cell_rays, decode, heatmap_rays, image_batch, load_model, prepare_for_inference
+from .network import (DECODINGS, NORM_MEAN, NORM_STD, cell_rays, decode, image_batch, joint_rays, load_model,
+                      prepare_for_inference)
 from .output import EstimatorOutput
 
 MODELS = Path(__file__).resolve().parent / "models"
@@ -59,6 +61,9 @@ DISTANCE_KINDS = ("distance", "depth")
 # Off by default: with it the estimator node needs about 36 ms of CPU per frame on one thread of a
 # 2-core machine, too close to 25 fps' 40 ms (the demo skipped frames); docs/estimator.md.
 FLIP_TEST = False
+# The peak: the mean ray gives the better pose frame by frame, the peak the better input for the
+# segment optimiser, which publishes /ego/global_pose (docs/estimator.md, "Decoding").
+DECODING = "peak"
 MIN_RAY_Z = 0.05  # depth models: rays this close to 90 deg off axis would blow depth up into distance
 
 
@@ -238,12 +243,18 @@ class PoseEstimator:
     heatmaps and distances. Twice the network's work per frame, for the error of two views
     (the shipped network on val: MPJPE 99.1 -> 94.8 mm, PA-MPJPE 94.1 -> 91.1). Off by default
     (:data:`FLIP_TEST`) in :func:`load_estimator`, the node and the commands.
+
+    ``decoding``: how each heatmap gives its joint's ray (:data:`~.network.DECODINGS`; default
+    :data:`DECODING`): its sub-cell peak, or its mean ray (:func:`~.network.heatmap_rays`).
     """
 
-    def __init__(self, description, runner, camera, name, flip_test=False):
+    def __init__(self, description, runner, camera, name, flip_test=False, decoding=DECODING):
         _check_camera(description, camera, name)
+        if decoding not in DECODINGS:
+            raise ValueError(f"decoding must be one of {', '.join(DECODINGS)} (the estimator's decoding), "
+                             f"got {decoding!r}")
         self.description, self.runner, self.camera, self.name = description, runner, camera, name
-        self.flip_test = flip_test
+        self.flip_test, self.decoding = flip_test, decoding
         crop = description.crop
         # The mirror about the principal point's column, on the input crop and on the heatmap grid.
         centre = np.array([camera.cx, camera.cy])
@@ -263,10 +274,10 @@ class PoseEstimator:
         return np.array([[-1.0, 0.0, 2.0 * column], [0.0, 1.0, 0.0]])
 
     @classmethod
-    def from_network(cls, network, camera, name="network", prepare=True, flip_test=False):
+    def from_network(cls, network, camera, name="network", prepare=True, flip_test=False, decoding=DECODING):
         """Our :class:`~.network.EgoPoseNet`, prepared for inference unless ``prepare`` is False."""
         module = prepare_for_inference(network) if prepare else network.eval()
-        return cls(BUILTIN, _TorchRunner(module, nhwc_as_channels_last=True), camera, name, flip_test)
+        return cls(BUILTIN, _TorchRunner(module, nhwc_as_channels_last=True), camera, name, flip_test, decoding)
 
     @property
     def crop(self):
@@ -349,12 +360,12 @@ class PoseEstimator:
     def _decode(self, maps, dist):
         d, crop = self.description, self.description.crop
         if self._same_grid and d.distance_kind == "distance":
-            return decode(maps, dist, self.camera, crop, self._rays)
+            return decode(maps, dist, self.camera, crop, self.decoding, self._rays)
         maps = np.maximum(maps, 0.0)
-        rays = heatmap_rays(maps, self._rays, self.camera)
+        rays, confidence = joint_rays(maps, self.camera, crop, self.decoding, self._rays)
         if d.distance_kind == "depth":
             dist = dist / np.maximum(rays[..., 2], MIN_RAY_Z)
-        local, confidence = rays * dist[..., None], crop.heatmap_peaks(maps)[1]
+        local = rays * dist[..., None]
         if self._same_grid:
             return EstimatorOutput(heatmaps=maps, local_pose=local, confidence=confidence)
         resampled = np.stack([[cv2.remap(m, *self._remap, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -362,10 +373,10 @@ class PoseEstimator:
         return EstimatorOutput(heatmaps=resampled, local_pose=local, confidence=confidence)
 
 
-def load_estimator(model, camera, threads=None, flip_test=FLIP_TEST):
+def load_estimator(model, camera, threads=None, flip_test=FLIP_TEST, decoding=DECODING):
     """A :class:`PoseEstimator` for ``model``: "shipped", a ``.pt`` of `egomocap train-estimator`,
     or the YAML description of a TorchScript / ONNX model. ``threads``: torch / ONNX Runtime
-    intra-op threads (None: leave as is); ``flip_test``: see :class:`PoseEstimator`. ValueError
+    intra-op threads (None: leave as is); ``flip_test``, ``decoding``: see :class:`PoseEstimator`. ValueError
     naming the file and problem."""
     if threads:
         torch.set_num_threads(threads)
@@ -381,12 +392,12 @@ def load_estimator(model, camera, threads=None, flip_test=FLIP_TEST):
             except (RuntimeError, ValueError) as err:
                 raise ValueError(f"{description.file}: not a TorchScript model ({str(err).splitlines()[0][:200]})") from None
             runner = _TorchRunner(module)
-        return PoseEstimator(description, runner, camera, str(path), flip_test)
+        return PoseEstimator(description, runner, camera, str(path), flip_test, decoding)
     if path.suffix.lower() in (".onnx", ".ts", ".torchscript", ".jit"):
         raise ValueError(f"{path}: give the model's YAML description (format, preprocessing, outputs), not the "
                          "model file itself")
     network = load_model(path)
-    estimator = PoseEstimator.from_network(network, camera, str(model), flip_test=flip_test)
+    estimator = PoseEstimator.from_network(network, camera, str(model), flip_test=flip_test, decoding=decoding)
     estimator.metadata = network.metadata
     return estimator
 

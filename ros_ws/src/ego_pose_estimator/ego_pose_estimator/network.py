@@ -3,8 +3,8 @@
 A 256x256 Mo2Cap2 crop of the fisheye frame (:data:`ego_msgs_py.crop.MO2CAP2_CROP`) goes in;
 15 joint heatmaps on the 64x64 grid over the crop and each joint's Euclidean distance from the
 camera (metres) come out. :func:`decode` turns them into an :class:`EstimatorOutput`: the local
-3D pose is each heatmap's mean viewing ray times its distance (Mo2Cap2's initial 3D pose takes the
-peak's ray; :func:`heatmap_rays` says why the mean).
+3D pose is each heatmap peak's viewing ray times its distance (Mo2Cap2's initial 3D pose), or
+the heatmap's mean ray (:func:`heatmap_rays`).
 
 Architecture (:data:`DEFAULT_CONFIG`)
 -------------------------------------
@@ -338,16 +338,16 @@ def image_batch(images, crop=MO2CAP2_CROP):
     return out
 
 
-def decode(heatmaps, distances, camera, crop=MO2CAP2_CROP, rays=None):
+def decode(heatmaps, distances, camera, crop=MO2CAP2_CROP, decoding="peak", rays=None):
     """Network outputs -> :class:`EstimatorOutput`.
 
     ``heatmaps`` (B, 15, 64, 64) and ``distances`` (B, 15) metres, tensors or arrays. Heatmaps are
-    floored at 0 (a linear head can dip below); each joint's mean ray (:func:`heatmap_rays`) is
-    scaled to its distance; confidence is the heatmap's sub-cell peak value
-    (``crop.heatmap_peaks``). A joint whose heatmap has no positive value (not found) gets
-    confidence 0 and the optical axis ray (the calibration's image centre, ``camera.cx,
-    camera.cy``) times its distance, so the local pose is always finite where the distance is.
-    ``rays``: :func:`cell_rays` of ``camera`` and ``crop``, where the caller keeps them.
+    floored at 0 (a linear head can dip below); each joint's ray (:func:`joint_rays`: the
+    heatmap's sub-cell peak, or with ``decoding="mean"`` its mean ray) is scaled to its distance;
+    confidence is the peak value (``crop.heatmap_peaks``). A joint whose heatmap has no positive
+    value (not found) gets confidence 0 and the optical axis ray (the calibration's image centre,
+    ``camera.cx, camera.cy``) times its distance, so the local pose is always finite where the
+    distance is. ``rays``: :func:`cell_rays` of ``camera`` and ``crop``, where the caller keeps them.
     """
     maps = heatmaps.detach().cpu().numpy() if isinstance(heatmaps, torch.Tensor) else np.asarray(heatmaps)
     dist = distances.detach().cpu().numpy() if isinstance(distances, torch.Tensor) else np.asarray(distances)
@@ -357,9 +357,26 @@ def decode(heatmaps, distances, camera, crop=MO2CAP2_CROP, rays=None):
                          f"got {maps.shape}")
     if dist.shape != maps.shape[:2]:
         raise ValueError(f"distances must have shape {maps.shape[:2]}, got {dist.shape}")
-    rays = cell_rays(camera, crop, crop.heatmap_size) if rays is None else rays
-    directions = heatmap_rays(maps, rays, camera)
-    return EstimatorOutput(maps, directions * dist.astype(np.float64)[..., None], crop.heatmap_peaks(maps)[1])
+    rays, confidence = joint_rays(maps, camera, crop, decoding, rays)
+    return EstimatorOutput(maps, rays * dist.astype(np.float64)[..., None], confidence)
+
+
+# How a heatmap gives its joint's ray: its sub-cell peak (the default) or its mean (:func:`heatmap_rays`).
+DECODINGS = ("peak", "mean")
+
+
+def joint_rays(maps, camera, crop, decoding="peak", rays=None):
+    """Floored heatmaps (B, J, S, S) on ``crop``'s grid -> each joint's unit ray (B, J, 3) by
+    ``decoding`` (:data:`DECODINGS`) and its confidence (B, J), the peak value; the optical axis
+    ray where a heatmap has no positive value. ``rays``: the grid's :func:`cell_rays` (mean only)."""
+    if decoding not in DECODINGS:
+        raise ValueError(f"decoding must be one of {', '.join(DECODINGS)}, got {decoding!r}")
+    uv, confidence = crop.heatmap_peaks(maps)
+    if decoding == "mean":
+        grid = cell_rays(camera, crop, maps.shape[-1]) if rays is None else rays
+        return heatmap_rays(maps, grid, camera), confidence
+    uv[~np.isfinite(uv).all(axis=-1)] = (camera.cx, camera.cy)
+    return camera.rays(uv), confidence
 
 
 # The power of the heatmap values that weigh each cell's ray (chosen on val; docs/estimator.md).
@@ -378,9 +395,9 @@ def heatmap_rays(maps, rays, camera):
 
     The heatmaps are trained to Gaussians by squared error, so where a joint is ambiguous (hidden
     behind the body, say) a map spreads over the places it may be, and its mean ray is nearer the
-    truth on average than its highest peak. On the val split (shipped network, Mo2Cap2 rig) the
-    peak's ray gave MPJPE 99.1 / PA-MPJPE 94.1 mm and the squared map's mean 97.0 / 90.8; the map
-    itself 100.1 / 92.6 (its broad floor pulls every joint inward), its cube 97.0 / 91.1.
+    truth on average than its highest peak: a better pose frame by frame, but not the better input
+    for the segment optimiser, whose reprojection term pulls toward the peaks (docs/estimator.md,
+    "Decoding": measured on val and on the benchmark).
     """
     weights = maps.reshape(maps.shape[:-2] + (-1,)).astype(np.float64) ** RAY_WEIGHT_POWER
     mean = weights @ rays

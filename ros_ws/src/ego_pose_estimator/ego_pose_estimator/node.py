@@ -37,6 +37,7 @@ DEFAULT_PARAMETERS = {
     "device": "cpu",
     "threads": 1,
     "flip_test": False,  # estimator.FLIP_TEST
+    "decoding": "peak",  # estimator.DECODING
     "qos_depth": topics.IMAGE_INPUT_DEPTH,
     "backlog_frames": 8,
     "diagnostics_period_s": 1.0,
@@ -86,7 +87,8 @@ class PoseEstimatorNode(Node):
 
         try:
             camera = FisheyeCamera.from_file(p["calibration"])
-            self.estimator = load_estimator(p["model"], camera, threads=p["threads"], flip_test=p["flip_test"])
+            self.estimator = load_estimator(p["model"], camera, threads=p["threads"], flip_test=p["flip_test"],
+                                            decoding=p["decoding"])
         except ValueError as err:
             raise ParameterError(str(err)) from None
         self.heatmaps_pub = self.create_publisher(Image, topics.HEATMAPS, topics.qos(topics.IMAGE_DEPTH))
