@@ -202,6 +202,16 @@ def _minimise(variable, decode, energy, iterations, line_search):
         return decode(variable).detach()  # detached from the variable itself when decode is the identity
 
 
+def _stationary(gradient):
+    """LBFGS's own tests for a stationary start (tolerance_grad, tolerance_change)."""
+    return float(gradient.abs().max()) <= 1e-7 or float((gradient * gradient).sum()) < 1e-9
+
+
+def _first_step_length(gradient):
+    """LBFGS's length of its first step along -gradient, min(1, 1/|g|_1)."""
+    return min(1.0, 1.0 / float(gradient.abs().sum()))
+
+
 def _secant_steps(variable, decode, energy, steps):
     """``steps`` steepest-descent steps, each LBFGS's first step length t0 = min(1, 1/|g|_1),
     shortened to the minimum of the quadratic through the slopes at 0 and t0 where t0 overshoots
@@ -212,11 +222,9 @@ def _secant_steps(variable, decode, energy, steps):
     for _ in range(steps):
         value = energy(decode(variable))
         gradient, = torch.autograd.grad(value, variable)
-        squared_norm = float((gradient * gradient).sum())
-        # LBFGS's own tests for a stationary start (tolerance_grad, tolerance_change)
-        if float(gradient.abs().max()) <= 1e-7 or squared_norm < 1e-9:
+        if _stationary(gradient):
             break
-        step = min(1.0, 1.0 / float(gradient.abs().sum()))
+        step, squared_norm = _first_step_length(gradient), float((gradient * gradient).sum())
         trial = (variable.detach() - step * gradient).requires_grad_(True)
         trial_gradient, = torch.autograd.grad(energy(decode(trial)), trial)
         slope_ratio = float((trial_gradient * gradient).sum()) / squared_norm
@@ -236,11 +244,10 @@ def _first_lbfgs_step(variable, decode, energy):
     value = energy(x)
     value.backward()
     gradient = variable.grad
-    # LBFGS's own tests for a stationary start (tolerance_grad, tolerance_change)
-    if float(gradient.abs().max()) <= 1e-7 or float((gradient * gradient).sum()) < 1e-9:
+    if _stationary(gradient):
         return x.detach()
     with torch.no_grad():
-        trial = decode(variable - min(1.0, 1.0 / float(gradient.abs().sum())) * gradient)
+        trial = decode(variable - _first_step_length(gradient) * gradient)
         return trial if float(energy(trial)) < float(value) else x.detach()
 
 
