@@ -9,7 +9,7 @@ ego_pose_estimator:
     device: cpu
     threads: 1                # torch threads; 1 because 2 spin on a busy machine (docs/usage.md)
     flip_test: false          # also run each frame mirrored and average: lower error, twice the estimator's work
-    decoding: peak            # each joint's ray: its heatmap's peak, or "mean" (better per frame, worse for the optimiser)
+    decoding: peak            # each joint's ray: its heatmap's peak, or "mean" (better per frame, no better for the optimiser)
     qos_depth: 25              # the input's reader history: a second at 25 fps, so that a stalled executor loses nothing uncounted
     backlog_frames: 8         # frames waiting for the estimator at most (0.32 s at 25 fps); beyond, the oldest are skipped
     diagnostics_period_s: 1.0 # /diagnostics: frames received, estimated, skipped, unusable and queued

@@ -61,8 +61,8 @@ DISTANCE_KINDS = ("distance", "depth")
 # Off by default: with it the estimator node needs about 36 ms of CPU per frame on one thread of a
 # 2-core machine, too close to 25 fps' 40 ms (the demo skipped frames); docs/estimator.md.
 FLIP_TEST = False
-# The peak: the mean ray gives the better pose frame by frame, the peak the better input for the
-# segment optimiser, which publishes /ego/global_pose (docs/estimator.md, "Decoding").
+# The peak: the mean ray gives the better pose frame by frame, but /ego/global_pose is no better
+# with it, and the optimiser's weights were chosen with the peak (docs/estimator.md, "Decoding").
 DECODING = "peak"
 MIN_RAY_Z = 0.05  # depth models: rays this close to 90 deg off axis would blow depth up into distance
 
@@ -241,7 +241,7 @@ class PoseEstimator:
     radially symmetric fisheye an exact camera motion, the one training mirrors with), and the
     mirrored outputs, flipped back with left and right swapped, are averaged with the plain ones:
     heatmaps and distances. Twice the network's work per frame, for the error of two views
-    (the shipped network on val: MPJPE 99.1 -> 94.8 mm, PA-MPJPE 94.1 -> 91.1). Off by default
+    (the shipped network on val: MPJPE 97.6 -> 94.0 mm, PA-MPJPE 93.5 -> 90.7). Off by default
     (:data:`FLIP_TEST`) in :func:`load_estimator`, the node and the commands.
 
     ``decoding``: how each heatmap gives its joint's ray (:data:`~.network.DECODINGS`; default

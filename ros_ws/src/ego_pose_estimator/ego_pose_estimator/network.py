@@ -395,7 +395,7 @@ def heatmap_rays(maps, rays, camera):
 
     The heatmaps are trained to Gaussians by squared error, so where a joint is ambiguous (hidden
     behind the body, say) a map spreads over the places it may be, and its mean ray is nearer the
-    truth on average than its highest peak: a better pose frame by frame, but not the better input
+    truth on average than its highest peak: a better pose frame by frame, but no better an input
     for the segment optimiser, whose reprojection term pulls toward the peaks (docs/estimator.md,
     "Decoding": measured on val and on the benchmark).
     """
