@@ -262,7 +262,8 @@ class PoseEstimator:
         self._map_mirror = self._mirror(crop.fisheye_to_grid(centre, crop.heatmap_size)[0])
         self._reorder = [description.joints.index(n) for n in JOINT_NAMES]
         self._same_grid = crop == MO2CAP2_CROP
-        self._rays = cell_rays(camera, crop, crop.heatmap_size)  # what each heatmap cell looks along
+        # What each heatmap cell looks along, for the mean decoding.
+        self._rays = cell_rays(camera, crop, crop.heatmap_size) if decoding == "mean" else None
         if not self._same_grid:  # where each Mo2Cap2 heatmap cell centre falls on the model's grid
             xy = crop.fisheye_to_grid(MO2CAP2_CROP.grid_centres(MO2CAP2_CROP.heatmap_size), crop.heatmap_size)
             self._remap = xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32)
