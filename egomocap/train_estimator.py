@@ -22,8 +22,9 @@ Augmentation, on each batch in torch (cheap next to the network):
 Targets: Gaussian heatmaps (sigma 1.5 cells, as the renderer's, zero for joints outside the image
 circle) on the 64x64 grid, and each joint's distance from the camera. Loss: heatmap squared error
 summed over the map and averaged over joints + ``--distance-weight`` x the mean absolute distance
-error in metres. AdamW, linear warm-up then cosine decay, bfloat16 autocast with channels-last
-(3x the fp32 throughput on a CPU with AVX512-BF16; the loss and the weights stay fp32), seeded.
+error in metres, and with ``--joint-weight`` that weight x the mean 3D error (m) of the joints as
+the ``mean`` decoding places them (:func:`joint_position_loss`). AdamW, linear warm-up then cosine
+decay, bfloat16 autocast with channels-last (3x the fp32 throughput on a CPU with AVX512-BF16; the loss and the weights stay fp32), seeded.
 Without native bfloat16 (AVX2 only) ``--precision auto`` trains in float32, which is faster there.
 A checkpoint (``--checkpoint``, default in the cache folder; under 20 MB, to be committed between
 sessions) is replaced every 500 steps; ``--resume`` continues from it, refusing one made with other
@@ -48,8 +49,8 @@ from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.fisheye import FisheyeCamera
 from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
 from ego_pose_estimator.estimator import PoseEstimator
-from ego_pose_estimator.network import (NORM_MEAN, NORM_STD, EgoPoseNet, check_config, deepened, load_model,
-                                        parameter_count, save_model)
+from ego_pose_estimator.network import (NORM_MEAN, NORM_STD, RAY_WEIGHT_POWER, EgoPoseNet, cell_rays, check_config,
+                                        deepened, load_model, parameter_count, save_model)
 from egomocap.estimator_data import DEFAULT_RENDERER, IMAGE_FORMATS, RENDERERS, build_cache, file_digest
 from egomocap.metrics import align
 from egomocap.render.renderer import HEATMAP_SIGMA_CELLS
@@ -87,7 +88,10 @@ class Augmenter:
 
     def __call__(self, images, joints_2d, distances, in_circle, rng):
         """uint8 (B, 256, 256, 3) + labels -> normalised inputs (B, 3, 256, 256, channels-last),
-        target heatmaps (B, 15, 64, 64) and distances (B, 15), all float32 torch tensors."""
+        target heatmaps (B, 15, 64, 64), distances (B, 15) and rays (B, 15, 3), all float32 torch
+        tensors. A joint's target ray is the calibration's ray through its pixel in the augmented
+        image (what the estimator decodes there: after a zoom, not the joint's true direction), or
+        zero where it gets no heatmap."""
         count = len(images)
         maps, mirror = self.geometry(rng, count)
         # Per image in uint8 with OpenCV: ~10x cheaper than float grid_sample and pow on the batch.
@@ -129,8 +133,10 @@ class Augmenter:
         swap = list(MIRROR)
         uv[mirror], valid[mirror], distances[mirror] = uv[mirror][:, swap], valid[mirror][:, swap], \
             distances[mirror][:, swap]
+        rays = np.zeros(uv.shape[:2] + (3,), np.float32)
+        rays[valid] = self.camera.rays(uv[valid])
         return x, torch.from_numpy(self.crop.gaussian_heatmaps(uv, HEATMAP_SIGMA_CELLS, valid)), \
-            torch.from_numpy(distances)
+            torch.from_numpy(distances), torch.from_numpy(rays)
 
     def partial_crop(self, images, uv, rng):
         """Blacken, in a ``partial_crops`` share of the images (in place), everything beyond a
@@ -152,6 +158,25 @@ class Augmenter:
                 cut_away[i] = grid[i, :, axis] >= edge - 0.5
                 (images[i, :, edge:] if axis == 0 else images[i, edge:]).fill(0)
         return cut_away
+
+
+# --------------------------------------------------------------------------------- joint loss
+
+def joint_position_loss(heatmaps, distances, target_rays, target_distances, grid_rays):
+    """Mean Euclidean error (m) of the joints as the ``mean`` decoding places them
+    (:func:`~ego_pose_estimator.network.heatmap_rays`: the cell rays weighted by the floored heatmap
+    to the power RAY_WEIGHT_POWER, renormalised, times the distance) against the targets, over
+    the joints with a target ray (non-zero). Differentiable in the heatmaps and the distances, so
+    the maps learn the shape whose mean lies on the joint, not only its peak.
+
+    ``heatmaps`` (B, J, S, S), ``distances`` (B, J), ``target_rays`` (B, J, 3) (zero: no target),
+    ``target_distances`` (B, J), ``grid_rays`` (S * S, 3) float32 tensors (:func:`cell_rays`)."""
+    weights = heatmaps.clamp(min=0.0).flatten(2) ** RAY_WEIGHT_POWER
+    mean = weights @ grid_rays
+    rays = mean / mean.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    valid = target_rays.norm(dim=-1) > 0
+    error = (rays * distances[..., None] - target_rays * target_distances[..., None]).norm(dim=-1)
+    return error[valid].sum() / valid.sum().clamp(min=1)
 
 
 # --------------------------------------------------------------------------------- validation
@@ -275,21 +300,23 @@ def _progress_line(step, steps, losses, rate, started):
     done = step / steps
     eta = (time.monotonic() - started) / max(done, 1e-9) * (1.0 - done)
     bar = "#" * int(30 * done)
+    joints = f"joints {losses[2] * 100:.1f} cm " if len(losses) > 2 else ""
     return (f"step {step}/{steps} [{bar:<30}] heatmap {losses[0]:.3f} distance {losses[1] * 100:.1f} cm "
-            f"{rate:.0f} images/s eta {eta / 60:.1f} min")
+            f"{joints}{rate:.0f} images/s eta {eta / 60:.1f} min")
 
 
 def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32, lr=2e-3, weight_decay=1e-4,
                     warmup=300, distance_weight=20.0, looks=2, max_roll_deg=12.0, max_zoom=0.08, val_every=1000,
                     val_stride=2, checkpoint_every=500, seed=0, threads=2, jobs=2, resume=False, config=None,
                     renderer=DEFAULT_RENDERER, precision="auto", partial_crops=0.1, checkpoint=None, pose_mix=0.0,
-                    init_from=None, train_images="jpeg", log=print):
+                    init_from=None, train_images="jpeg", joint_weight=0.0, log=print):
     """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``).
     ``checkpoint``: the resumable state's file (default ``cache_dir/estimator_checkpoint.pt``).
     ``pose_mix``: share of the train chunks rendered with composed poses (:mod:`egomocap.render.pose_mix`).
     ``init_from``: a model file of an earlier run to start from (a fine-tuning: its network config
     is used, or ``config`` where that only adds residual blocks (:func:`deepened`); its CPU time
     counts in the total).
+    ``joint_weight``: weight of :func:`joint_position_loss` (m) in the loss (0: not computed).
     ``train_images``: how the train renders are stored (:data:`~egomocap.estimator_data.IMAGE_FORMATS`;
     JPEG so that many looks fit; the val renders stay raw, as the estimator report's)."""
     bfloat16 = _use_bfloat16(precision)
@@ -316,6 +343,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
                       renderer=renderer)
     val_indices = np.arange(0, len(val), val_stride)
     augment = Augmenter(camera, max_roll_deg, max_zoom, noise_seed=seed, partial_crops=partial_crops)
+    grid_rays = torch.from_numpy(cell_rays(camera, MO2CAP2_CROP, MO2CAP2_CROP.heatmap_size).astype(np.float32))
 
     model = EgoPoseNet(config)
     if start is not None:
@@ -334,6 +362,8 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
            "dataset": dataset_identity(dataset)}
     if pose_mix:  # only then, so that checkpoints of runs before these options resume
         run["pose_mix"] = pose_mix
+    if joint_weight:
+        run["joint_weight"] = joint_weight
     init_record = None
     if initial is not None:
         earlier = initial.metadata.get("training", {})
@@ -374,17 +404,24 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         chosen = np.sort(rng.choice(len(train), batch, replace=False))
         labels = train.labels
         # train.images is memory-mapped (the page cache keeps what fits): a cache larger than memory trains too.
-        x, target_maps, target_distances = augment(train.images[chosen], labels["joints_2d"][chosen],
-                                                   labels["distances"][chosen], labels["in_circle"][chosen], rng)
+        x, target_maps, target_distances, target_rays = augment(
+            train.images[chosen], labels["joints_2d"][chosen], labels["distances"][chosen],
+            labels["in_circle"][chosen], rng)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bfloat16):
             heatmaps, distances = model(x)
-        heatmap_loss = ((heatmaps.float() - target_maps) ** 2).sum((2, 3)).mean()
-        distance_loss = (distances.float() - target_distances).abs().mean()
+        heatmaps, distances = heatmaps.float(), distances.float()
+        heatmap_loss = ((heatmaps - target_maps) ** 2).sum((2, 3)).mean()
+        distance_loss = (distances - target_distances).abs().mean()
         loss = heatmap_loss + distance_weight * distance_loss
+        losses = [heatmap_loss.item(), distance_loss.item()]
+        if joint_weight:
+            joint_loss = joint_position_loss(heatmaps, distances, target_rays, target_distances, grid_rays)
+            loss = loss + joint_weight * joint_loss
+            losses.append(joint_loss.item())
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
-        window.append((heatmap_loss.item(), distance_loss.item()))
+        window.append(losses)
 
         done = step + 1
         if done % 50 == 0 or done == steps:
@@ -425,7 +462,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
             "mocap_sources": sorted({c["source"] for c in dataset_manifest["clips"] if c["split"] in ("train", "val")}),
         },
         "training": {"steps": steps, "batch": batch, "lr": lr, "weight_decay": weight_decay, "warmup": warmup,
-                     "distance_weight": distance_weight, "max_roll_deg": max_roll_deg, "max_zoom": max_zoom,
+                     "distance_weight": distance_weight, "joint_weight": joint_weight, "max_roll_deg": max_roll_deg, "max_zoom": max_zoom,
                      "seed": seed, "threads": threads, "partial_crops": partial_crops, "pose_mix": pose_mix,
                      "init_from": init_record,
                      "precision": "bfloat16 autocast, fp32 weights" if bfloat16 else "float32",
@@ -457,6 +494,8 @@ def add_train_estimator_command(commands):
     parser.add_argument("--looks", type=int, default=2, help="renders of each training frame, each with other "
                                                              "bodies and scenes (default 2)")
     parser.add_argument("--distance-weight", type=float, default=20.0)
+    parser.add_argument("--joint-weight", type=float, default=0.0,
+                        help="weight of the 3D error (m) of the joints placed by the mean decoding (default 0: off)")
     parser.add_argument("--val-every", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -500,13 +539,16 @@ def _run_train_estimator(args):
         raise ValueError("--partial-crops must be between 0 and 1")
     if not 0.0 <= args.pose_mix <= 1.0:
         raise ValueError("--pose-mix must be between 0 and 1")
+    if args.joint_weight < 0.0:
+        raise ValueError("--joint-weight must not be negative")
     calibration = args.calibration or default_calibration()
     metadata = train_estimator(args.data, calibration, args.out, args.cache, steps=args.steps, batch=args.batch,
                                lr=args.lr, distance_weight=args.distance_weight, looks=args.looks,
                                val_every=args.val_every, seed=args.seed, threads=args.threads, jobs=args.jobs,
                                resume=args.resume, config=config, renderer=args.renderer,
                                precision=args.precision, partial_crops=args.partial_crops, checkpoint=args.checkpoint,
-                               pose_mix=args.pose_mix, init_from=args.init_from, train_images=args.train_images)
+                               pose_mix=args.pose_mix, init_from=args.init_from, train_images=args.train_images,
+                               joint_weight=args.joint_weight)
     v = metadata["validation"]
     print(json.dumps({"out": str(Path(args.out) / "estimator.pt"), "file_bytes": metadata["file_bytes"],
                       "seconds": metadata["training"]["seconds"], "error_2d_px": round(v["error_2d_px"], 2),

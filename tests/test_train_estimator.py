@@ -16,7 +16,8 @@ from ego_msgs_py.skeleton import JOINT_INDEX
 from egomocap.cli import main
 from egomocap.dataset import build_dataset
 from egomocap.estimator_data import JpegImages, RenderCache, build_cache
-from egomocap.train_estimator import Augmenter, validation_figures
+from ego_pose_estimator.network import cell_rays
+from egomocap.train_estimator import Augmenter, joint_position_loss, validation_figures
 
 from data_files import CALIBRATIONS, REPO_MOCAP
 
@@ -41,8 +42,8 @@ def test_augmented_labels_follow_the_image(camera, roll_deg, zoom, mirror):
     rotation = zoom * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
     maps = rotation @ np.diag([-1.0 if mirror else 1.0, 1.0])
     augment.geometry = lambda rng, count: (np.repeat(maps[None], count, 0), np.full(count, mirror))
-    x, heatmaps, distances = augment(_dot_image(joints[hand])[None], joints[None], np.arange(15.0)[None],
-                                     np.ones((1, 15), bool), rng)
+    x, heatmaps, distances, rays = augment(_dot_image(joints[hand])[None], joints[None], np.arange(15.0)[None],
+                                           np.ones((1, 15), bool), rng)
     image = x[0].mean(0).numpy()
     ys, xs = np.nonzero(image > 0.5)
     dot = MO2CAP2_CROP.grid_to_fisheye(np.array([xs.mean(), ys.mean()]), 256)
@@ -50,6 +51,8 @@ def test_augmented_labels_follow_the_image(camera, roll_deg, zoom, mirror):
     peak = MO2CAP2_CROP.heatmap_peaks(heatmaps[0].numpy())[0][label]
     assert np.linalg.norm(peak - dot) < 6.0  # fisheye pixels: 1.5 px of the 256 input
     assert distances[0, label] == hand  # the distance travels with its joint
+    # The target ray is the calibration's ray through the joint's pixel in the augmented image.
+    assert np.degrees(np.arccos(np.clip(rays[0, label].numpy() @ camera.rays(dot), -1, 1))) < 0.5
     assert x.is_contiguous(memory_format=torch.channels_last) and x.shape == (1, 3, 256, 256)
 
 
@@ -63,8 +66,8 @@ def test_a_partial_crop_blackens_one_side_and_drops_the_heatmaps_beyond_it(camer
     augment.geometry = lambda rng, count: (np.repeat(np.eye(2)[None], count, 0), np.zeros(count, bool))
     cuts = 0
     for _ in range(8):
-        x, heatmaps, _ = augment(np.full((1, 256, 256, 3), 200, np.uint8), joints[None], np.ones((1, 15)),
-                                 np.ones((1, 15), bool), rng)
+        x, heatmaps, _, rays = augment(np.full((1, 256, 256, 3), 200, np.uint8), joints[None], np.ones((1, 15)),
+                                       np.ones((1, 15), bool), rng)
         dark = x[0].mean(0).numpy() < -0.9  # black (-1 after normalisation)
         columns, rows = dark.all(0), dark.all(1)
         assert 0.04 < dark.mean() < 0.31 and (columns.any() or rows.any())  # one straight band
@@ -72,8 +75,35 @@ def test_a_partial_crop_blackens_one_side_and_drops_the_heatmaps_beyond_it(camer
         cut = dark[cells[:, 1], cells[:, 0]]
         peaks = heatmaps[0].numpy().reshape(15, -1).max(1)
         assert np.all(peaks[cut] == 0) and np.all(peaks[~cut] > 0.5)
+        norms = np.linalg.norm(rays[0].numpy(), axis=-1)
+        assert np.all(norms[cut] == 0) and np.allclose(norms[~cut], 1.0)  # no target for a joint cut away
         cuts += cut.sum()
     assert cuts >= 8  # most cuts reach a joint
+
+
+def test_joint_position_loss_measures_the_mean_decodings_3d_error(camera):
+    rng = np.random.default_rng(2)
+    points = np.array([0.2, 0.3, 0.8]) + rng.normal(0, 0.2, (2, 15, 3)) * [1, 1, 0]
+    uv, distances = camera.project(points), np.linalg.norm(points, axis=-1)
+    grid = torch.from_numpy(cell_rays(camera, MO2CAP2_CROP, MO2CAP2_CROP.heatmap_size).astype(np.float32))
+    rays = torch.from_numpy(camera.rays(uv).astype(np.float32))
+    target = torch.from_numpy(distances.astype(np.float32))
+    maps = torch.from_numpy(MO2CAP2_CROP.gaussian_heatmaps(uv, 1.5))
+    assert joint_position_loss(maps, target, rays, target, grid) < 1e-3  # a Gaussian's mean is its centre
+    # Distances 10 % long: each joint 10 % of its distance off, along its ray.
+    longer = joint_position_loss(maps, 1.1 * target, rays, target, grid)
+    assert longer.item() == pytest.approx(0.1 * distances.mean(), rel=1e-3)
+    # A joint without a target ray counts for nothing, however wrong.
+    rays[0, 3] = 0.0
+    wild = target.clone()
+    wild[0, 3] = 50.0
+    without = joint_position_loss(maps, 1.1 * wild, rays, target, grid)
+    assert without.item() == pytest.approx(0.1 * np.delete(distances.ravel(), 3).mean(), rel=1e-3)
+    # The gradient reaches the heatmaps (their shape moves the mean) and the distances.
+    shifted = torch.from_numpy(MO2CAP2_CROP.gaussian_heatmaps(uv + [24.0, 0.0], 1.5)).requires_grad_()
+    near = target.clone().requires_grad_()
+    joint_position_loss(shifted, near, rays, target, grid).backward()
+    assert shifted.grad.abs().sum() > 0 and near.grad.abs().sum() > 0
 
 
 def test_validation_figures_on_known_errors(camera):
@@ -151,6 +181,15 @@ def test_short_training_run_writes_a_loadable_model_and_resumes(tiny_dataset, tm
     log = capsys.readouterr().out
     assert "reusing 12 cached renders" in log and "resumed at step 2" in log
     assert [h["step"] for h in json.loads((out / "estimator.json").read_text())["training"]["history"]] == [1, 2, 3, 4]
+
+    # The 3D joint loss: a run with it does not resume a checkpoint without it, and records its weight.
+    assert main(args + ["--resume", "--joint-weight", "20"]) == 2
+    assert "made by a run with another joint_weight" in capsys.readouterr().err
+    joint = tmp_path / "joint"
+    assert main(args[:args.index("--out") + 1] + [str(joint)] + args[args.index("--out") + 2:]
+                + ["--joint-weight", "20", "--checkpoint", str(tmp_path / "joint.pt")]) == 0
+    assert "joints " in capsys.readouterr().err  # its error in the progress line
+    assert json.loads((joint / "estimator.json").read_text())["training"]["joint_weight"] == 20.0
 
     # The report of that model on the val renders of both calibrations.
     report = tmp_path / "report"
@@ -359,3 +398,5 @@ def test_bad_input_is_one_line(tmp_path, capsys):
     assert "manifest.json" in err and len(err.strip().splitlines()) == 1
     assert main(["train-estimator", "--data", str(tmp_path), "--out", str(tmp_path / "m"), "--steps", "0"]) == 2
     assert "--steps must be at least 1" in capsys.readouterr().err
+    assert main(["train-estimator", "--data", str(tmp_path), "--out", str(tmp_path / "m"), "--joint-weight", "-1"]) == 2
+    assert "--joint-weight must not be negative" in capsys.readouterr().err
