@@ -24,8 +24,9 @@ circle) on the 64x64 grid, and each joint's distance from the camera. Loss: heat
 summed over the map and averaged over joints + ``--distance-weight`` x the mean absolute distance
 error in metres, and with ``--joint-weight`` that weight x the mean 3D error (m) of the joints as
 the ``mean`` decoding places them (:func:`joint_position_loss`). AdamW, linear warm-up then cosine
-decay, bfloat16 autocast with channels-last (3x the fp32 throughput on a CPU with AVX512-BF16; the loss and the weights stay fp32), seeded.
-Without native bfloat16 (AVX2 only) ``--precision auto`` trains in float32, which is faster there.
+decay, bfloat16 autocast with channels-last (3x the fp32 throughput on a CPU with AVX512-BF16; the
+loss and the weights stay fp32), seeded. Without native bfloat16 (AVX2 only) ``--precision auto``
+trains in float32, which is faster there.
 A checkpoint (``--checkpoint``, default in the cache folder; under 20 MB, to be committed between
 sessions) is replaced every 500 steps; ``--resume`` continues from it, refusing one made with other
 options. The training record keeps the wall and CPU seconds summed over the resumed runs.
@@ -462,7 +463,8 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
             "mocap_sources": sorted({c["source"] for c in dataset_manifest["clips"] if c["split"] in ("train", "val")}),
         },
         "training": {"steps": steps, "batch": batch, "lr": lr, "weight_decay": weight_decay, "warmup": warmup,
-                     "distance_weight": distance_weight, "joint_weight": joint_weight, "max_roll_deg": max_roll_deg, "max_zoom": max_zoom,
+                     "distance_weight": distance_weight, "joint_weight": joint_weight,
+                     "max_roll_deg": max_roll_deg, "max_zoom": max_zoom,
                      "seed": seed, "threads": threads, "partial_crops": partial_crops, "pose_mix": pose_mix,
                      "init_from": init_record,
                      "precision": "bfloat16 autocast, fp32 weights" if bfloat16 else "float32",
