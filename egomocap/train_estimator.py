@@ -297,9 +297,11 @@ def _learning_rate(step, steps, lr, warmup):
     return 0.5 * lr * (1.0 + math.cos(math.pi * (step - warmup) / max(1, steps - warmup)))
 
 
-def _progress_line(step, steps, losses, rate, started):
+def _progress_line(step, steps, losses, rate, started, first_step=0):
     done = step / steps
-    eta = (time.monotonic() - started) / max(done, 1e-9) * (1.0 - done)
+    # From this process's own pace: a resumed run's earlier steps took none of its time.
+    ran = (step - first_step) / max(1, steps - first_step)
+    eta = (time.monotonic() - started) / max(ran, 1e-9) * (1.0 - ran)
     bar = "#" * int(30 * done)
     joints = f"joints {losses[2] * 100:.1f} cm " if len(losses) > 2 else ""
     return (f"step {step}/{steps} [{bar:<30}] heatmap {losses[0]:.3f} distance {losses[1] * 100:.1f} cm "
@@ -427,7 +429,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         done = step + 1
         if done % 50 == 0 or done == steps:
             rate = len(window) * batch / (time.monotonic() - window_start)
-            line = _progress_line(done, steps, np.mean(window, axis=0), rate, started)
+            line = _progress_line(done, steps, np.mean(window, axis=0), rate, started, first_step)
             sys.stderr.write("\r" + line if tty else line + "\n")
             sys.stderr.flush()
             window, window_start = [], time.monotonic()

@@ -106,6 +106,17 @@ def test_joint_position_loss_measures_the_mean_decodings_3d_error(camera):
     assert shifted.grad.abs().sum() > 0 and near.grad.abs().sum() > 0
 
 
+def test_the_progress_line_counts_the_time_left_from_this_runs_own_steps():
+    import time
+    from egomocap.train_estimator import _progress_line
+    started = time.monotonic() - 60.0  # a minute for 1000 steps, resumed at step 5000 of 8000
+    line = _progress_line(6000, 8000, [1.8, 0.034], 100.0, started, first_step=5000)
+    assert "step 6000/8000" in line and "heatmap 1.800 distance 3.4 cm" in line
+    eta = float(line.split("eta ")[1].split(" min")[0])
+    assert 2.0 <= eta < 2.5  # the 2000 steps left at this run's pace (the whole run's gave 0.3)
+    assert "joints" not in line and "joints 7.1 cm" in _progress_line(10, 20, [1.8, 0.03, 0.071], 1.0, started)
+
+
 def test_validation_figures_on_known_errors(camera):
     local = np.tile(np.array([[0.1, 0.4, 0.3]]), (4, 15, 1)) + np.random.default_rng(1).normal(0, 0.1, (4, 15, 3))
     labels = {"joints_2d": camera.project(local), "local": local, "in_circle": np.ones((4, 15), bool),
