@@ -241,7 +241,7 @@ class PoseEstimator:
     radially symmetric fisheye an exact camera motion, the one training mirrors with), and the
     mirrored outputs, flipped back with left and right swapped, are averaged with the plain ones:
     heatmaps and distances. Twice the network's work per frame, for the error of two views
-    (the shipped network on val: MPJPE 96.6 -> 92.9 mm, PA-MPJPE 92.2 -> 89.5). Off by default
+    (the shipped network on val: MPJPE 95.8 -> 91.6 mm, PA-MPJPE 91.0 -> 88.1). Off by default
     (:data:`FLIP_TEST`) in :func:`load_estimator`, the node and the commands.
 
     ``decoding``: how each heatmap gives its joint's ray (:data:`~.network.DECODINGS`; default
