@@ -425,7 +425,7 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
     first ``max_frames`` frames (default all). Written under a temporary name and renamed when
     complete, so a failed make leaves nothing. Returns a :class:`MakeSummary`."""
     from ego_msgs_py import convert, topics
-    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_msgs_py.fisheye import load_camera
     from ego_pose_estimator.estimator import load_estimator
     from egomocap.evaluate import egocentric_trajectory, rendered_crops
     from egomocap.paths import default_calibration
@@ -445,8 +445,9 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
     calibration = Path(calibration) if calibration else default_calibration()
     if not calibration.is_file():
         raise ValueError(f"calibration {calibration}: no such file")
-    camera = FisheyeCamera.from_file(calibration)
+    camera = load_camera(calibration)
     crop = load_estimator(model, camera).crop
+    camera_info = convert.camera_to_camera_info(camera)  # an OCamCalib lens as its Kannala-Brandt fit
 
     clip = egocentric_trajectory(mocap, seed, max_frames=max_frames, renderer=renderer)  # as `egomocap eval`
     local, joints, slam = clip.local, clip.gt_global, clip.slam
@@ -459,6 +460,7 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
         with Writer(staging / out.name, version=BAG_VERSION, storage_plugin=STORAGES[storage]) as writer:
             odometry = writer.add_connection(topics.CAMERA_ODOM, "nav_msgs/msg/Odometry", typestore=_typestore())
             image = writer.add_connection(image_topic, image_type, typestore=_typestore())
+            info = writer.add_connection(topics.CAMERA_INFO, "sensor_msgs/msg/CameraInfo", typestore=_typestore())
             truth = writer.add_connection(topics.GT_GLOBAL_POSE, "geometry_msgs/msg/PoseArray", typestore=_typestore())
 
             def write_frame(index, image_cdr):
@@ -467,6 +469,8 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
                 if slam.tracked[index]:  # odometry first, so a live optimiser has the pose when the image comes
                     writer.write(odometry, stamp, _cdr(convert.matrix_to_odometry(
                         slam.cam_to_world[index], world, child_frame_id=topics.CAMERA_FRAME), odometry.msgtype))
+                camera_info.header = _header(stamp, topics.CAMERA_FRAME)  # before its image: the camera is known then
+                writer.write(info, stamp, _cdr(camera_info, info.msgtype))
                 writer.write(image, stamp, image_cdr)
                 writer.write(truth, stamp, _cdr(convert.joints_to_pose_array(joints[index], world), truth.msgtype))
 

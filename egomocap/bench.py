@@ -13,7 +13,8 @@ walk's optimised poses, :func:`rigid_output_ms_per_frame`), the live
 latency (:func:`live_latency`: image -> its /ego/global_pose through the node graph over real DDS,
 at 25 fps) of each of the optimiser's modes, ``latency_sliding_ms_p50`` / ``_p95`` and
 ``latency_segment_ms_p50`` / ``_p95``, with the default mode's as ``latency_ms_p50`` /
-``latency_ms_p95``, and ``machine``.
+``latency_ms_p95``, ``input_remap_ms`` (:func:`input_remap_figures`: a frame of another camera
+mapped into the model's, the step that replaces the crop and resize), and ``machine``.
 """
 
 import json
@@ -122,6 +123,37 @@ def rigid_output_ms_per_frame(world, local, batch, fps=25.0):
     if not times:
         raise ValueError(f"the bench clip ({len(world)} frames) is too short for the skeleton to freeze")
     return round(float(np.median(times)), 3)
+
+
+def input_remap_figures(repeats=200, threads=2):
+    """``input_remap_ms``: median ms of mapping one RGB frame of the EgoWholeMocap rig (the same
+    lens size, its centre 45 px left) into the shipped network's input, on ``threads`` OpenCV
+    threads (:class:`~ego_pose_estimator.camera_remap.InputRemap`); beside it ``input_crop_ms``,
+    the crop and area resize a frame of the training camera takes instead, and
+    ``input_remap_table_ms``, the table's one-off build per calibration."""
+    import cv2
+
+    from ego_msgs_py.crop import MO2CAP2_CROP, heatmap_camera
+    from ego_msgs_py.fisheye import load_camera
+    from ego_pose_estimator.camera_remap import InputRemap
+    from egomocap.paths import EGOWHOLEMOCAP_CALIBRATION
+
+    camera = load_camera(EGOWHOLEMOCAP_CALIBRATION)
+    began = time.perf_counter()
+    remap = InputRemap(camera, heatmap_camera(), MO2CAP2_CROP)
+    table_ms = 1000.0 * (time.perf_counter() - began)
+    frame = np.random.default_rng(0).integers(0, 256, (camera.height, camera.width, 3), dtype=np.uint8)
+    x0, y0 = MO2CAP2_CROP.origin.astype(int)
+    side, size = MO2CAP2_CROP.crop_size, (MO2CAP2_CROP.input_size,) * 2
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    try:
+        figures = {"input_remap_ms": median_ms(lambda: remap(frame), repeats),
+                   "input_crop_ms": median_ms(lambda: cv2.resize(frame[y0:y0 + side, x0:x0 + side], size,
+                                                                 interpolation=cv2.INTER_AREA), repeats)}
+    finally:
+        cv2.setNumThreads(previous)
+    return {key: round(value, 3) for key, value in figures.items()} | {"input_remap_table_ms": round(table_ms, 1)}
 
 
 def estimator_figures(calibration, repeats=9, frames=40, threads=2):
@@ -241,6 +273,7 @@ def run_bench(calibration, repeats=9, latency_runs=3):
     capsules = benchmark_renderer(calibration, sizes=(256,), repeats=repeats)
     return {
         **estimator_figures(calibration, repeats),
+        **input_remap_figures(),
         **mesh_renderer_figures(calibration),
         "capsule_renderer_fps": capsules["sizes"]["256"]["frames_per_second"],
         "prior_window_ms": round(prior_window_ms(), 3),

@@ -200,8 +200,9 @@ def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise()):
 def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, slam_noise=SlamNoise(),
                  max_frames=None, renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, decoding=DECODING):
     """The inputs every method shares for one mocap file, or None if its performer is not in ``split``
-    (``flip_test``, ``decoding``: a network estimator's, :class:`~ego_pose_estimator.estimator.PoseEstimator`)."""
-    from ego_msgs_py.fisheye import FisheyeCamera
+    (``flip_test``, ``decoding``: a network estimator's, :class:`~ego_pose_estimator.estimator.PoseEstimator`).
+    The oracle's heatmaps are on the heatmap camera's grid, as a network's are whatever ``calibration``."""
+    from ego_msgs_py.crop import heatmap_camera
     from egomocap.oracle import oracle_estimates, sequence_visibility
     from egomocap.render import FisheyeRenderer
 
@@ -213,8 +214,8 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
     if renderer == "mesh":  # only now: posing a body for a clip of another split would be wasted
         clip = drawn_as_mesh(clip, seed, slam_noise)
     local, cam_to_world = clip.local, clip.cam_to_world
-    camera = FisheyeCamera.from_file(calibration)
     if estimator == "oracle":
+        camera = heatmap_camera()
         start = time.perf_counter()
         if clip.mesh is None:
             visible, in_circle = sequence_visibility(FisheyeRenderer(camera), local,
@@ -236,12 +237,12 @@ _ESTIMATORS = {}
 def cached_estimator(model, calibration, threads=None, flip_test=FLIP_TEST, decoding=DECODING):
     """The :class:`~ego_pose_estimator.estimator.PoseEstimator` of ``model`` for ``calibration``,
     loaded once per process."""
-    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_msgs_py.fisheye import load_camera
     from ego_pose_estimator.estimator import load_estimator
 
     key = (str(model), str(calibration), flip_test, decoding)
     if key not in _ESTIMATORS:
-        _ESTIMATORS[key] = load_estimator(model, FisheyeCamera.from_file(calibration), threads, flip_test=flip_test,
+        _ESTIMATORS[key] = load_estimator(model, load_camera(calibration), threads, flip_test=flip_test,
                                           decoding=decoding)
     return _ESTIMATORS[key]
 
@@ -270,8 +271,24 @@ def rendered_crops(camera, crop, clip, seed=0, batch=16):
                                for i in frames])
 
 
-def _mesh_frames(camera, crop, clip, seed, batch):
-    """(first frame index, [RenderedFrame]) of a mesh clip, ``batch`` frames posed at a time."""
+def full_frames(camera, clip, seed=0, batch=16):
+    """The frames of ``clip`` as ``camera`` sees them at its full resolution (mesh clips only):
+    yields (first frame index, list of (H, W, 3) uint8 RGB frames), for a camera that is not the
+    model's, whose frames the estimator maps into the model's camera as a live run does."""
+    from ego_msgs_py.crop import CropGeometry
+
+    if clip.mesh is None:
+        raise ValueError("full-resolution frames are rendered for mesh clips only (--renderer mesh)")
+    # The renderer's heatmap labels want a crop of the image; any that fits serves, they are not used.
+    side = min(camera.width, camera.height) // 256 * 256
+    crop = CropGeometry(camera.width, camera.height, side, 256, 64)
+    for start, frames in _mesh_frames(camera, crop, clip, seed, batch, size="full"):
+        yield start, [frame.image for frame in frames]
+
+
+def _mesh_frames(camera, crop, clip, seed, batch, size=None):
+    """(first frame index, [RenderedFrame]) of a mesh clip, ``batch`` frames posed at a time, at
+    the crop's input size (or ``size``: "full")."""
     from egomocap.render.cli import frame_rng
     from egomocap.render.mesh_renderer import MeshRenderer
 
@@ -280,7 +297,7 @@ def _mesh_frames(camera, crop, clip, seed, batch):
     for start in range(0, len(clip.local), batch):
         posed = mesh.posed(start, start + batch)
         yield start, [renderer.render(mesh.body, vertices, joints, world_from_camera, mesh.look,
-                                      frame_rng(seed, clip.name, start + k), crop.input_size)
+                                      frame_rng(seed, clip.name, start + k), size or crop.input_size)
                       for k, (vertices, joints, world_from_camera)
                       in enumerate(zip(posed.vertices, posed.joints, posed.world_from_camera))]
 
@@ -298,14 +315,20 @@ def mesh_visibility(camera, clip, seed=0):
 
 def rendered_estimates(estimator, clip, seed=0, batch=16):
     """The estimator run on :func:`rendered_crops` of the clip with
-    :meth:`PoseEstimator.estimate_crops`. Returns (EstimatorOutput, network ms per frame:
-    preprocessing from the crop, inference and decoding, not the rendering)."""
+    :meth:`PoseEstimator.estimate_crops`, or, for a wearer's camera that is not the model's, on
+    the :func:`full_frames` of that camera with :meth:`PoseEstimator.estimate` (the input remap
+    included). Returns (EstimatorOutput, network ms per frame: preprocessing from the crop or
+    frame, inference and decoding, not the rendering)."""
     from ego_pose_estimator.output import EstimatorOutput
 
+    if estimator.input_remap is None:
+        batches, run = rendered_crops(estimator.camera, estimator.crop, clip, seed, batch), estimator.estimate_crops
+    else:
+        batches, run = full_frames(estimator.camera, clip, seed, batch), estimator.estimate
     parts, seconds = [], 0.0
-    for _, crops in rendered_crops(estimator.camera, estimator.crop, clip, seed, batch):
+    for _, images in batches:
         began = time.perf_counter()
-        parts.append(estimator.estimate_crops(crops))
+        parts.append(run(images))
         seconds += time.perf_counter() - began
     joined = EstimatorOutput(*(np.concatenate([getattr(p, key) for p in parts])
                                for key in ("heatmaps", "local_pose", "confidence")))
@@ -492,10 +515,10 @@ def _evaluate_clips_job(job):
     (paths, calibration, split, estimator, seed, methods, candidates, threads, max_frames, slam_scale, renderer,
      flip_test, decoding, keep) = job
     import torch
-    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_msgs_py.crop import heatmap_camera
 
     torch.set_num_threads(threads)
-    camera = FisheyeCamera.from_file(calibration)
+    camera = heatmap_camera()  # the optimiser projects into the heatmaps' grid, as the node does
     priors = Priors()
     per_candidate = [[] for _ in candidates]
     for path in paths:

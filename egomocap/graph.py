@@ -40,7 +40,8 @@ def executable(package):
 
 def node_command(package, calibration, params_files=(), parameters=None):
     """The argv of one node: its package's parameter file, then ``params_files``, then
-    ``calibration`` and ``parameters`` (name -> value) as ``-p`` overrides."""
+    ``calibration`` (the estimator's only: the optimiser works in the heatmap camera; None: the
+    estimator takes the camera from CameraInfo) and ``parameters`` (name -> value) as ``-p`` overrides."""
     default = PARAMS_FILES[package]
     if not default.is_file():
         raise OSError(f"{default}: the parameter file of {package} is missing")
@@ -49,7 +50,8 @@ def node_command(package, calibration, params_files=(), parameters=None):
         if not Path(extra).is_file():
             raise OSError(f"{extra}: no such parameter file")
         argv += ["--params-file", str(extra)]
-    argv += ["-p", f"calibration:={calibration}"]
+    if calibration and package == "ego_pose_estimator":
+        argv += ["-p", f"calibration:={calibration}"]
     for name, value in (parameters or {}).items():
         argv += ["-p", f"{name}:={_ros_value(value)}"]
     return argv
@@ -133,7 +135,7 @@ class NodeGraph:
     """
 
     def __init__(self, calibration, log_dir, parameters=None, params_files=None, env=None, echo=None):
-        if not Path(calibration).is_file():
+        if calibration and not Path(calibration).is_file():
             raise OSError(f"calibration {calibration}: no such file")
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -208,7 +210,8 @@ def parse_overrides(items, option):
 
 def add_launch_command(commands):
     parser = commands.add_parser("launch", help="start the node graph (both nodes) from the pip install")
-    parser.add_argument("--calibration", required=True, help="OCamCalib JSON of the fisheye camera")
+    parser.add_argument("--calibration", help="the fisheye camera's calibration, any form of docs/cameras.md (default: "
+                                              "the estimator takes it from CameraInfo on /ego/fisheye/camera_info)")
     parser.add_argument("--input-type", choices=("raw", "compressed"), default="raw",
                         help="sensor_msgs/Image on /ego/fisheye/image_raw (default) or CompressedImage on "
                              "/ego/fisheye/image_raw/compressed")

@@ -138,8 +138,56 @@ def test_node_takes_compressed_frames(processes, frame):
     assert processes.interrupt(node) == 0
 
 
+def test_node_without_calibration_takes_the_camera_from_camera_info(processes, frame):
+    """A frame that comes before any CameraInfo waits for it; the first CameraInfo sets the
+    camera (here the training lens as its Kannala-Brandt fit, as `bag make` writes it); a
+    different one later is warned about and ignored; a frame of another size is counted."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import CameraInfo
+
+    from ego_msgs_py.fisheye import load_camera
+
+    node = processes.start([str(NODE), "--ros-args"])
+    processes.wait_for_output(node, f"waiting for the camera on {topics.CAMERA_INFO}")
+    peer = Peer(Image, topics.IMAGE_RAW)
+    info_publisher = peer.node.create_publisher(CameraInfo, topics.CAMERA_INFO, topics.qos(topics.CAMERA_INFO_DEPTH))
+    diagnostics = []
+    peer.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diagnostics.append, topics.qos(10))
+    info = convert.camera_to_camera_info(load_camera(CALIBRATIONS["mo2cap2"]),
+                                         convert.make_header(1.0, topics.CAMERA_FRAME))
+    try:
+        assert peer.connected(), processes.output(node)
+        assert peer.spin_until(lambda: info_publisher.get_subscription_count() >= 1, 30)
+        assert not peer.send(convert.numpy_to_image(frame, "rgb8"), 1.0, timeout=2)  # no camera yet: it waits
+        info_publisher.publish(info)
+        assert peer.spin_until(lambda: 1.0 in peer.poses and 1.0 in peer.heatmaps, 30), processes.output(node)
+        processes.wait_for_output(node, f"camera from {topics.CAMERA_INFO}: 1280x1024 kannala_brandt")
+        expected = load_estimator("shipped", convert.camera_info_to_camera(info)).estimate(frame)
+        assert load_estimator("shipped", convert.camera_info_to_camera(info)).input_remap is not None
+        np.testing.assert_allclose(convert.pose_array_to_joints(peer.poses[1.0]), expected.local_pose[0], atol=1e-5)
+
+        other = convert.camera_to_camera_info(load_camera(CALIBRATIONS["egowholemocap"]), info.header)
+        info_publisher.publish(other)
+        processes.wait_for_output(node, "a CameraInfo unlike the first ignored")
+        assert peer.send(convert.numpy_to_image(frame, "rgb8"), 2.0), processes.output(node)
+        np.testing.assert_allclose(convert.pose_array_to_joints(peer.poses[2.0]), expected.local_pose[0], atol=1e-5)
+
+        assert not peer.send(convert.numpy_to_image(np.zeros((872, 872, 3), np.uint8), "rgb8"), 3.0, timeout=3)
+        processes.wait_for_output(node, "a frame is 872x872 px, expected 1280x1024 (the calibration's size)")
+
+        def figures():
+            return [convert.diagnostics_figures(m)[topics.ESTIMATOR_STATUS] for m in diagnostics
+                    if topics.ESTIMATOR_STATUS in convert.diagnostics_figures(m)]
+        assert peer.spin_until(lambda: any(f["frames_wrong_size"] == 1 and f["camera_info_ignored"] == 1
+                                           and f["camera_known"] == 1 for f in figures()), 15), figures()[-1:]
+        assert node.poll() is None
+    finally:
+        peer.close()
+    assert processes.interrupt(node) == 0
+    assert "Traceback" not in processes.output(node)
+
+
 @pytest.mark.parametrize("args, problem", [
-    ([], "parameter 'calibration' is required"),
     (["-p", "calibration:=/none.json"], "/none.json: no such file"),
     (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "input_type:=h264"], "'input_type' must be raw or compressed"),
     (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "device:=cuda"], "'device' must be cpu"),

@@ -119,7 +119,10 @@ def test_node_commands_use_the_packaged_parameter_files_like_the_launch_file():
         assert f'"{path.name}"' in launch_file
         argv = node_command(package, "/cal.json", parameters={"threads": 1, "reliable_input": False})
         assert argv[1:4] == ["--ros-args", "--params-file", str(path)]
-        assert argv[-6:] == ["-p", "calibration:=/cal.json", "-p", "threads:=1", "-p", "reliable_input:=false"]
+        # The optimiser needs no calibration: /ego/heatmaps is over the heatmap camera.
+        calibration = ["-p", "calibration:=/cal.json"] if package == "ego_pose_estimator" else []
+        assert argv[4:] == [*calibration, "-p", "threads:=1", "-p", "reliable_input:=false"]
+        assert "calibration:=" not in " ".join(node_command(package, None))
     assert parse_overrides(["a:=1", "b:=x:=y"], "--p") == {"a": "1", "b": "x:=y"}
     with pytest.raises(ValueError, match="expected NAME:=VALUE"):
         parse_overrides(["a=1"], "--estimator-param")

@@ -4,7 +4,7 @@ ego_global_optimizer:
   ros__parameters:
     local_prior: shipped      # "shipped" or a prior file of `egomocap train-prior`
     global_prior: shipped
-    calibration: ""           # OCamCalib JSON of the fisheye camera (required)
+    calibration: ""           # not needed: /ego/heatmaps is over the heatmap camera (a given file is only checked)
     segment_length: 10        # frames per optimised segment (the motion priors' window)
     segment_overlap: 2        # frames shared by consecutive segments
     iterations: 1             # descent steps per stage and segment

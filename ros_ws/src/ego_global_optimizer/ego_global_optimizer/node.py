@@ -30,7 +30,6 @@ Unusable messages are logged with the reason and the node goes on.
 import sys
 import threading
 from dataclasses import replace
-from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
@@ -137,17 +136,21 @@ class GlobalOptimizerNode(Node):
         log_parameters(self, self.parameters)
         p = self.parameters
         config, stream, skeleton = optimizer_config(p)
-        if not p["calibration"]:
-            raise ParameterError("parameter 'calibration' is required: the OCamCalib JSON file of the fisheye camera")
-        if not Path(p["calibration"]).is_file():
-            raise ParameterError(f"parameter 'calibration': {p['calibration']}: no such file")
         import torch
 
-        from ego_msgs_py.fisheye import FisheyeCamera
+        from ego_msgs_py.crop import heatmap_camera
+        from ego_msgs_py.fisheye import load_camera
 
         torch.set_num_threads(p["threads"])
+        # /ego/heatmaps is a grid over the heatmap camera whatever the wearer's camera (the
+        # estimator maps each frame into it), so the reprojection term projects with that camera.
+        camera = heatmap_camera()
         try:
-            camera = FisheyeCamera.from_file(p["calibration"])
+            if p["calibration"]:  # no longer needed; a file that once was required is still checked
+                wearer = load_camera(p["calibration"])
+                self.get_logger().info(f"parameter 'calibration' ({wearer.name or p['calibration']}) is not needed: "
+                                       f"{topics.HEATMAPS} is over the heatmap camera ({camera.name}) whatever "
+                                       "the wearer's camera")
             local_prior = load_motion_prior(p["local_prior"], "local")
             global_prior = load_motion_prior(p["global_prior"], "global")
         except ValueError as err:

@@ -2,6 +2,7 @@
 install's `egomocap launch` starts the same nodes with the same files.
 
     ros2 launch ego_global_optimizer ego_mocap.launch.py calibration:=/path/to/fisheye.json
+    ros2 launch ego_global_optimizer ego_mocap.launch.py   # the camera from /ego/fisheye/camera_info
     ros2 launch ego_global_optimizer ego_mocap.launch.py calibration:=... input_type:=compressed \
         input_topic:=/ego/fisheye/image_raw/compressed
 """
@@ -22,7 +23,9 @@ def generate_launch_description():
     optimizer_params = os.path.join(
         get_package_share_directory("ego_global_optimizer"), "config", "global_optimizer.yaml")
     return LaunchDescription([
-        DeclareLaunchArgument("calibration", description="OCamCalib JSON of the fisheye camera"),
+        DeclareLaunchArgument("calibration", default_value="",
+                              description="the fisheye camera's calibration (any form the estimator reads); "
+                                          "empty: from CameraInfo on /ego/fisheye/camera_info"),
         DeclareLaunchArgument("input_type", default_value="raw",
                               description="raw (sensor_msgs/Image) or compressed (sensor_msgs/CompressedImage)"),
         DeclareLaunchArgument("input_topic", default_value="/ego/fisheye/image_raw",
@@ -33,5 +36,5 @@ def generate_launch_description():
                                             "input_topic": LaunchConfiguration("input_topic")}],
              output="screen"),
         Node(package="ego_global_optimizer", executable="node", name="ego_global_optimizer",
-             parameters=[optimizer_params, {"calibration": calibration}], output="screen"),
+             parameters=[optimizer_params], output="screen"),  # it works in the heatmap camera
     ])

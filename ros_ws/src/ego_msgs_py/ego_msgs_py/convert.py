@@ -11,7 +11,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseArray
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import CompressedImage, Image, PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -147,6 +147,34 @@ def numpy_to_compressed(array, fmt="jpeg", header=None, quality=90):
         msg.header = header
     msg.format = fmt
     msg.data = buffer.tobytes()
+    return msg
+
+
+# ------------------------------------------------------------------------------------- camera info
+
+def camera_info_to_camera(msg):
+    """A sensor_msgs/CameraInfo (``equidistant``: Kannala-Brandt k1..k4) -> its camera model;
+    MessageError naming the field at fault."""
+    from ego_msgs_py.calibration_files import camera_from_camera_info_fields
+    from ego_msgs_py.fisheye import CalibrationError
+
+    try:
+        return camera_from_camera_info_fields(msg.width, msg.height, msg.distortion_model, list(msg.d), list(msg.k),
+                                              name=msg.header.frame_id)
+    except CalibrationError as err:
+        raise MessageError(str(err)) from None
+
+
+def camera_to_camera_info(camera, header=None):
+    """A camera model -> sensor_msgs/CameraInfo ``equidistant`` (a lens of another model as its
+    Kannala-Brandt fit: ``ego_msgs_py.calibration_files.camera_info_fields``)."""
+    from ego_msgs_py.calibration_files import camera_info_fields
+
+    fields = camera_info_fields(camera)
+    msg = CameraInfo(width=fields["width"], height=fields["height"], distortion_model=fields["distortion_model"],
+                     **{key: np.asarray(fields[key], np.float64).ravel().tolist() for key in "dkrp"})
+    if header is not None:
+        msg.header = header
     return msg
 
 

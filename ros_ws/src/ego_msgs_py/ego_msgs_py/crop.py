@@ -8,8 +8,14 @@ pixel centres. A crop pixel (row r, column c) of a crop with ``scale`` fisheye p
 pixel covers fisheye u in [x0 + scale*c - 0.5, x0 + scale*(c+1) - 0.5), so its centre is at
 u = x0 + scale*c + (scale - 1)/2, and likewise for v. For the 64x64 heatmaps (scale 16) a cell
 (i, j) is centred on fisheye pixel (128 + 16 j + 7.5, 16 i + 7.5).
+
+The heatmaps on ``/ego/heatmaps`` are that grid over the image of one camera, the Mo2Cap2 rig
+(:func:`heatmap_camera`), whatever the wearer's camera is: the estimator maps each frame into that
+camera (or a model's output onto it), and the optimiser projects into that grid with that camera.
+A camera's rays are the same directions in both cameras, so no pose changes frame.
 """
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,3 +129,26 @@ class CropGeometry:
 
 
 MO2CAP2_CROP = CropGeometry()
+
+# The Mo2Cap2 rig's OCamCalib calibration (data/calibration/mo2cap2_rig_fisheye.json, from
+# github.com/jianwang-mpi/egowholemocap, Apache-2.0), the camera the shipped network is trained on.
+# Held here, not read from data/, since the nodes' installs carry no data folder.
+_HEATMAP_CALIBRATION = {
+    "name": "egosyn",
+    "size": [1280, 1024],
+    "intrinsic": [[500, 0, 659.7087109684564, 0], [0, 500, 530.0556618148025, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    "imageCircleRadius": 512.0,
+    "polynomialC2W": [-292.4126419694919, 0.0, 1.075613595858202e-03, 2.072664555244253e-07,
+                      4.493499097653669e-10, -1.192028310212584e-15, -1.822337421183959e-17],
+    "polynomialW2C": [478.5893205484341, 350.3715828980770, 79.00065565120241, 62.28794005673283,
+                      32.64466851189552, 15.68380500967838, 7.766879336977007, 2.190791369989537,
+                      -0.1084229689289942, -0.1903842667463734, -0.02776267870029922],
+}
+
+
+@functools.lru_cache(maxsize=1)
+def heatmap_camera():
+    """The camera whose :data:`MO2CAP2_CROP` grid ``/ego/heatmaps`` is on (the Mo2Cap2 rig)."""
+    from .fisheye import FisheyeCamera
+
+    return FisheyeCamera.from_dict(_HEATMAP_CALIBRATION, source="ego_msgs_py.crop (the Mo2Cap2 rig)")

@@ -10,6 +10,13 @@ Conventions
 - pixel -> ray uses ``polynomialC2W``: ray = (x, y, -f(r)) with f(r) = sum a_i r^i.
 - ``affine`` stretch terms are ignored, as in the reference code (they are within 0.03 % of
   identity).
+- The centre comes from ``intrinsic[0][2]``, ``intrinsic[1][2]``, or, in the UnrealEgo / EgoRear
+  variant of the file, from ``image_center`` [u, v] (same convention).
+
+The shared camera interface (masks, torch wrappers, equality, ``describe``) is
+:class:`~ego_msgs_py.camera_model.CameraModel`; other lens models are in
+:mod:`ego_msgs_py.lens_models`, and :func:`load_camera` reads every calibration form the project
+knows (:mod:`ego_msgs_py.calibration_files`).
 
 Numerics at the optical axis
 ----------------------------
@@ -36,12 +43,10 @@ from pathlib import Path
 
 import numpy as np
 
-_MIN_AXIS_DISTANCE = 1e-12
+from .camera_model import (MIN_AXIS_DISTANCE, NUMPY_OPS, CalibrationError, CameraModel, finite_number,
+                           parameter_error, positive_number)
+
 _AXIS_FADE_ANGLE = 0.005
-
-
-class CalibrationError(ValueError):
-    """A calibration file or dict is missing a field or has a malformed one."""
 
 
 def _polyval(x, coefficients):
@@ -62,24 +67,27 @@ def _expand_around(coefficients, shift):
     return expanded
 
 
-class FisheyeCamera:
-    """A calibrated fisheye camera. Build it with :meth:`from_file` or :meth:`from_dict`."""
+class FisheyeCamera(CameraModel):
+    """A calibrated OCamCalib fisheye camera. Build it with :meth:`from_file` or :meth:`from_dict`."""
+
+    model = "ocamcalib"
 
     def __init__(self, width, height, center, image_circle_radius, poly_c2w, poly_w2c, name=""):
-        self.width = int(width)
-        self.height = int(height)
-        self.cx, self.cy = float(center[0]), float(center[1])
-        self.image_circle_radius = float(image_circle_radius)
-        self.poly_c2w = tuple(float(a) for a in poly_c2w)
-        self.poly_w2c = tuple(float(b) for b in poly_w2c)
-        self.name = name
+        super().__init__(width, height, center[0], center[1], name)
+        self.image_circle_radius = positive_number(image_circle_radius, "image_circle_radius")
+        self.poly_c2w = tuple(finite_number(a, "poly_c2w") for a in poly_c2w)
+        self.poly_w2c = tuple(finite_number(b, "poly_w2c") for b in poly_w2c)
+        if not self.poly_c2w or self.poly_c2w[0] >= 0:
+            raise parameter_error("poly_c2w", "must start with a negative a0 (ray z = -f(0) > 0), got "
+                                              f"{self.poly_c2w[0] if self.poly_c2w else 'nothing'}")
+        if len(self.poly_w2c) < 2:
+            raise parameter_error("poly_w2c", f"must hold at least 2 coefficients, got {len(self.poly_w2c)}")
 
         # rho as a polynomial of the off-axis angle alpha (theta = alpha - pi/2).
         alpha_poly = _expand_around(self.poly_w2c, -math.pi / 2)
         self._axis_offset = float(alpha_poly[0])
         self._rho_alpha = tuple(float(c) for c in alpha_poly)
         self.max_angle = self._find_max_angle()
-        self._torch_cache = {}
 
     # ----------------------------------------------------------------------------- loading
 
@@ -120,15 +128,22 @@ class FisheyeCamera:
         if len(size) != 2 or not all(float(s).is_integer() and s > 0 for s in size):
             fail("size", f"must be [width, height] in positive whole pixels, got {size}")
 
-        if "intrinsic" not in data:
-            fail("intrinsic", "is missing")
-        intrinsic = data["intrinsic"]
-        if (not isinstance(intrinsic, list) or len(intrinsic) < 2
-                or not all(isinstance(row, list) and len(row) >= 3 for row in intrinsic[:2])):
-            fail("intrinsic", "must be a matrix whose first two rows have at least 3 entries")
-        center = (intrinsic[0][2], intrinsic[1][2])
-        if not all(_is_finite_number(c) for c in center):
-            fail("intrinsic", "must hold the image centre as finite numbers at [0][2] and [1][2]")
+        if "intrinsic" in data:
+            intrinsic = data["intrinsic"]
+            if (not isinstance(intrinsic, list) or len(intrinsic) < 2
+                    or not all(isinstance(row, list) and len(row) >= 3 for row in intrinsic[:2])):
+                fail("intrinsic", "must be a matrix whose first two rows have at least 3 entries")
+            center = (intrinsic[0][2], intrinsic[1][2])
+            if not all(_is_finite_number(c) for c in center):
+                fail("intrinsic", "must hold the image centre as finite numbers at [0][2] and [1][2]")
+            if "image_center" in data and data["image_center"] != list(center):
+                fail("image_center", f"{data['image_center']} disagrees with 'intrinsic' ({list(center)})")
+        elif "image_center" in data:  # the UnrealEgo / EgoRear variant: [u, v], same convention
+            center = numbers("image_center", 2)
+            if len(center) != 2:
+                fail("image_center", f"must be [u, v], got {center}")
+        else:
+            fail("intrinsic", "is missing (and there is no 'image_center' either)")
 
         if "imageCircleRadius" not in data:
             fail("imageCircleRadius", "is missing")
@@ -137,24 +152,25 @@ class FisheyeCamera:
             fail("imageCircleRadius", f"must be a positive number, got {radius!r}")
 
         poly_c2w = numbers("polynomialC2W", 1)
-        if poly_c2w[0] >= 0:
-            fail("polynomialC2W", f"must start with a negative a0 (ray z = -f(0) > 0), got {poly_c2w[0]}")
         poly_w2c = numbers("polynomialW2C", 2)
 
         try:
             return cls(size[0], size[1], center, radius, poly_c2w, poly_w2c, name=data.get("name", ""))
         except CalibrationError as err:
-            raise CalibrationError(f"calibration file {source}: {err}") from None
+            centre_field = "intrinsic" if "intrinsic" in data else "image_center"
+            fields = {"width": "size", "height": "size", "cx": centre_field, "cy": centre_field,
+                      "image_circle_radius": "imageCircleRadius", "poly_c2w": "polynomialC2W",
+                      "poly_w2c": "polynomialW2C"}
+            fail(fields[err.parameter], err.problem)
 
     def _find_max_angle(self):
         if abs(self._axis_offset) > 0.5:
-            raise CalibrationError(
-                f"field 'polynomialW2C' puts the optical axis {self._axis_offset:.3g} px off the centre "
-                "(expected about 0)")
+            raise parameter_error(
+                "poly_w2c", f"puts the optical axis {self._axis_offset:.3g} px off the centre (expected about 0)")
         if self._rho_alpha[1] <= 0:
-            raise CalibrationError("field 'polynomialW2C' does not increase away from the optical axis")
+            raise parameter_error("poly_w2c", "does not increase away from the optical axis")
         angles = np.linspace(0.0, math.pi, 20001)
-        radii = self._rho_numpy(angles)
+        radii = self._rho(angles, NUMPY_OPS)
         rising = np.diff(radii) > 0
         end = len(rising) if rising.all() else int(np.argmin(rising))  # first non-rising step
         reaches = np.nonzero(radii[: end + 1] >= self.image_circle_radius)[0]
@@ -168,119 +184,36 @@ class FisheyeCamera:
         lo_angle, hi_angle = angles[hi - 1], angles[hi]
         for _ in range(60):  # bisection for rho(angle) == image circle radius
             mid = 0.5 * (lo_angle + hi_angle)
-            if self._rho_numpy(np.array(mid)) < self.image_circle_radius:
+            if self._rho(np.array(mid), NUMPY_OPS) < self.image_circle_radius:
                 lo_angle = mid
             else:
                 hi_angle = mid
         return max(float(lo_angle), rim_angle)
 
-    # ----------------------------------------------------------------------------- numpy
+    # ----------------------------------------------------------------------------- formulas
 
-    def _rho_numpy(self, alpha):
-        return _polyval(alpha, self._rho_alpha) - self._axis_offset * np.exp(-alpha / _AXIS_FADE_ANGLE)
+    def _rho(self, alpha, ops):
+        return _polyval(alpha, self._rho_alpha) - self._axis_offset * ops.exp(-alpha / _AXIS_FADE_ANGLE)
 
-    def project(self, points, return_mask=False):
-        """Camera-frame points (..., 3) in metres -> pixels (..., 2); optionally a validity mask."""
-        p = np.asarray(points, dtype=np.float64)
-        if p.shape[-1:] != (3,):
-            raise ValueError(f"points must have shape (..., 3), got {p.shape}")
+    def _project(self, p, ops):
         x, y, z = p[..., 0], p[..., 1], p[..., 2]
-        n = np.sqrt(np.maximum(x * x + y * y, _MIN_AXIS_DISTANCE ** 2))
-        alpha = np.arctan2(n, z)
-        scale = self._rho_numpy(np.minimum(alpha, self.max_angle)) / n
-        uv = np.stack([self.cx + x * scale, self.cy + y * scale], axis=-1)
-        if not return_mask:
-            return uv
-        valid = (alpha <= self.max_angle) & (x * x + y * y + z * z > 0) & np.isfinite(p).all(axis=-1)
-        return uv, valid
+        n = ops.sqrt(ops.clamp(x * x + y * y, lo=MIN_AXIS_DISTANCE ** 2))
+        alpha = ops.atan2(n, z)
+        scale = self._rho(ops.clamp(alpha, hi=self.max_angle), ops) / n
+        uv = ops.stack([self.cx + x * scale, self.cy + y * scale])
+        return uv, (alpha <= self.max_angle) & (x * x + y * y + z * z > 0)
 
-    def rays(self, uv):
-        """Pixels (..., 2) -> unit viewing rays (..., 3) in the camera frame."""
-        q = np.asarray(uv, dtype=np.float64)
-        if q.shape[-1:] != (2,):
-            raise ValueError(f"pixels must have shape (..., 2), got {q.shape}")
+    def _rays(self, q, ops):
         x, y = q[..., 0] - self.cx, q[..., 1] - self.cy
-        z = -_polyval(np.hypot(x, y), self.poly_c2w)
-        ray = np.stack([x, y, z], axis=-1)
-        return ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+        ray = ops.stack([x, y, -_polyval(ops.hypot(x, y), self.poly_c2w)])
+        return ray / ops.norm(ray)
 
-    def unproject(self, uv, distance, return_mask=False):
-        """Pixels (..., 2) and Euclidean distances (...) in metres -> camera-frame points (..., 3)."""
-        q = np.asarray(uv, dtype=np.float64)
-        d = np.asarray(distance, dtype=np.float64)
-        points = self.rays(q) * d[..., None]
-        if not return_mask:
-            return points
-        return points, self.inside_circle(q) & np.isfinite(d)
+    def _inside_circle(self, q, ops):
+        return ops.hypot(q[..., 0] - self.cx, q[..., 1] - self.cy) <= self.image_circle_radius  # NaN: False
 
-    def inside_circle(self, uv):
-        """Whether pixels (..., 2) lie inside the image circle (where the model is calibrated)."""
-        q = np.asarray(uv, dtype=np.float64)
-        r = np.hypot(q[..., 0] - self.cx, q[..., 1] - self.cy)
-        return r <= self.image_circle_radius  # NaN compares False
-
-    def inside_image(self, uv):
-        """Whether pixels (..., 2) lie on the sensor (0 <= u < width, 0 <= v < height, centres)."""
-        q = np.asarray(uv, dtype=np.float64)
-        u, v = q[..., 0], q[..., 1]
-        return (u >= -0.5) & (u < self.width - 0.5) & (v >= -0.5) & (v < self.height - 0.5)
-
-    def off_axis_angle(self, points):
-        """Angle in radians between each point (..., 3) and the optical axis."""
-        p = np.asarray(points, dtype=np.float64)
-        return np.arctan2(np.hypot(p[..., 0], p[..., 1]), p[..., 2])
-
-    # ----------------------------------------------------------------------------- torch
-
-    def _torch_coefficients(self, like):
-        import torch
-
-        key = (like.dtype, like.device)
-        if key not in self._torch_cache:
-            self._torch_cache[key] = (
-                torch.tensor(self._rho_alpha, dtype=like.dtype, device=like.device),
-                torch.tensor(self.poly_c2w, dtype=like.dtype, device=like.device),
-            )
-        return self._torch_cache[key]
-
-    def project_torch(self, points):
-        """Differentiable :meth:`project`: tensor (..., 3) -> (pixels (..., 2), valid mask (...)).
-
-        Computed in float64 whatever the input dtype (the high-degree polynomial loses 0.1 px in
-        float32) and returned in the input's dtype; gradients flow through the casts.
-        """
-        import torch
-
-        p = points.to(torch.float64)
-        rho_alpha, _ = self._torch_coefficients(p)
-        x, y, z = p.unbind(-1)
-        n = torch.sqrt(torch.clamp(x * x + y * y, min=_MIN_AXIS_DISTANCE ** 2))
-        alpha = torch.atan2(n, z)
-        clamped = torch.clamp(alpha, max=self.max_angle)
-        rho = _polyval(clamped, rho_alpha) - self._axis_offset * torch.exp(-clamped / _AXIS_FADE_ANGLE)
-        scale = rho / n
-        uv = torch.stack([self.cx + x * scale, self.cy + y * scale], dim=-1)
-        with torch.no_grad():
-            valid = (alpha <= self.max_angle) & ((p * p).sum(-1) > 0) & torch.isfinite(p).all(-1)
-        return uv.to(points.dtype), valid
-
-    def unproject_torch(self, uv, distance):
-        """Differentiable :meth:`unproject`: tensors (..., 2), (...) -> (points (..., 3), valid (...)).
-
-        Computed in float64 like :meth:`project_torch`, returned in the pixels' dtype.
-        """
-        import torch
-
-        q = uv.to(torch.float64)
-        _, poly_c2w = self._torch_coefficients(q)
-        x = q[..., 0] - self.cx
-        y = q[..., 1] - self.cy
-        r = torch.sqrt(torch.clamp(x * x + y * y, min=_MIN_AXIS_DISTANCE ** 2))
-        ray = torch.stack([x, y, -_polyval(r, poly_c2w)], dim=-1)
-        points = ray / torch.linalg.vector_norm(ray, dim=-1, keepdim=True) * distance[..., None]
-        with torch.no_grad():
-            valid = (r <= self.image_circle_radius) & torch.isfinite(distance)
-        return points.to(uv.dtype), valid
+    def _parameters(self):
+        return {"image_circle_radius_px": self.image_circle_radius, "polynomialC2W": self.poly_c2w,
+                "polynomialW2C": self.poly_w2c}
 
     def __repr__(self):
         return (f"FisheyeCamera({self.name!r}, {self.width}x{self.height}, centre=({self.cx:.2f}, "
@@ -290,3 +223,12 @@ class FisheyeCamera:
 
 def _is_finite_number(value):
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def __getattr__(name):
+    # load_camera lives in calibration_files, which imports this module: fetching it on first use
+    # instead of at import time keeps ``from ego_msgs_py.fisheye import load_camera`` free of a cycle.
+    if name == "load_camera":
+        from .calibration_files import load_camera
+        return load_camera
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

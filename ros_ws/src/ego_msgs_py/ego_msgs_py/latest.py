@@ -40,6 +40,10 @@ class NewestQueue:
         with self._condition:
             return len(self._items)
 
+    @property
+    def closed(self):
+        return self._closed
+
     def close(self):
         """Wake and release every waiting :meth:`take` (it returns None from now on)."""
         with self._condition:

@@ -2,6 +2,7 @@
 
 IMAGE_RAW = "/ego/fisheye/image_raw"
 IMAGE_COMPRESSED = "/ego/fisheye/image_raw/compressed"
+CAMERA_INFO = "/ego/fisheye/camera_info"  # sensor_msgs/CameraInfo, equidistant (Kannala-Brandt)
 CAMERA_ODOM = "/ego/camera/odom"
 CAMERA_POSE = "/ego/camera/pose"
 HEATMAPS = "/ego/heatmaps"
@@ -25,6 +26,8 @@ WORLD_FRAME = "world"
 # Poses and odometry: long enough to hold more than one 10-frame segment at 25 fps plus a burst,
 # because the optimiser needs every frame of a segment and odometry on both sides of each stamp.
 IMAGE_DEPTH = 5
+# CameraInfo comes with every frame, or latched once (transient local): both match a volatile reader.
+CAMERA_INFO_DEPTH = 5
 # A camera input's reader history: one second at 25 fps, so that a subscription whose executor a
 # busy machine stalls does not lose frames before its callback can count them (measured: 2 of
 # 600 images lost from a history of 5 beside two busy loops).

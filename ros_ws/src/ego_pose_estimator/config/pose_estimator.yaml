@@ -2,7 +2,7 @@
 ego_pose_estimator:
   ros__parameters:
     model: shipped            # "shipped" or a TorchScript/ONNX model file with its YAML
-    calibration: ""           # OCamCalib JSON of the fisheye camera (required)
+    calibration: ""           # the camera's calibration, any form of docs/cameras.md; empty: from /ego/fisheye/camera_info
     input_topic: /ego/fisheye/image_raw
     input_type: raw           # raw (sensor_msgs/Image) or compressed (sensor_msgs/CompressedImage)
     reliable_input: true      # false to match a best-effort camera driver

@@ -17,6 +17,10 @@ Three kinds of model:
       file: model.onnx             # relative to the YAML file
       input:
         image_size: [1280, 1024]   # the fisheye frames' width and height
+        calibration: camera.json   # optional: the camera the model was trained on (any form
+                                   # ego_msgs_py.fisheye.load_camera reads), relative to the YAML;
+                                   # frames of other cameras are mapped into it. Without it the
+                                   # model takes the wearer's frames as they come.
         crop_size: 1024            # the central square crop, fisheye pixels
         size: 256                  # the network input's side
         colour: rgb                # rgb, bgr or mono (one channel)
@@ -30,10 +34,16 @@ Three kinds of model:
         distance_kind: distance    # distance (camera to joint) or depth (along the optical axis)
         joints: [Neck, R_shoulder, ...]  # the model's joint order, names of ego_msgs_py.skeleton.JOINT_NAMES
 
-Every kind gives the same :class:`EstimatorOutput`: heatmaps resampled onto the Mo2Cap2 64x64
-grid where a model's grid differs (the optimiser's reprojection term reads that grid), joints in
-Mo2Cap2 order, and the local pose from each model-native heatmap's sub-cell peak, or its mean ray
-(``decoding``; :func:`network.joint_rays`).
+Every kind gives the same :class:`EstimatorOutput`: heatmaps on the Mo2Cap2 64x64 grid over the
+heatmap camera (``ego_msgs_py.crop.heatmap_camera``), resampled there where a model's grid or
+camera differs (the optimiser's reprojection term reads that grid), joints in Mo2Cap2 order, and
+the local pose, in the wearer's camera frame, from each model-native heatmap's sub-cell peak, or
+its mean ray (``decoding``; :func:`network.joint_rays`).
+
+**Any calibrated camera.** The network keeps seeing the camera it was trained on (ours: the
+Mo2Cap2 rig): a frame of the wearer's camera is mapped into the model camera's image by one
+precomputed table (:class:`~.camera_remap.InputRemap`), built once per calibration and skipped
+when the two cameras are the same. Frames must have the size their calibration names.
 """
 
 import time
@@ -45,9 +55,11 @@ import numpy as np
 import torch
 import yaml
 
-from ego_msgs_py.crop import MO2CAP2_CROP, CropGeometry
+from ego_msgs_py.crop import MO2CAP2_CROP, CropGeometry, heatmap_camera
+from ego_msgs_py.fisheye import CalibrationError, load_camera
 from ego_msgs_py.skeleton import JOINT_INDEX, JOINT_NAMES, MIRROR, NUM_JOINTS
 
+from .camera_remap import InputRemap, heatmap_resampling
 from .network import (DECODINGS, NORM_MEAN, NORM_STD, cell_rays, decode, image_batch, joint_rays, load_model,
                       prepare_for_inference)
 from .output import EstimatorOutput
@@ -82,10 +94,13 @@ class ModelDescription:
     distance_output: object = 1
     distance_kind: str = "distance"
     joints: tuple = JOINT_NAMES
+    camera: object = None  # the camera the model was trained on; None: it takes the wearer's frames as they are
 
 
-# Our network reads the preprocessed NHWC array as a channels-last NCHW view, without a copy.
-BUILTIN = ModelDescription(format="egoposenet", file=SHIPPED_MODEL, crop=MO2CAP2_CROP, layout="nhwc")
+# Our network reads the preprocessed NHWC array as a channels-last NCHW view, without a copy. It is
+# trained on renders through the Mo2Cap2 rig (`egomocap train-estimator`'s default calibration).
+BUILTIN = ModelDescription(format="egoposenet", file=SHIPPED_MODEL, crop=MO2CAP2_CROP, layout="nhwc",
+                           camera=heatmap_camera())
 
 
 def _field(data, key, where, kinds):
@@ -133,6 +148,16 @@ def read_description(path):
                             heatmap_size=_field(outputs, "heatmap_size", f"{path}: outputs", (int,)))
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from None
+    camera = None
+    if "calibration" in inputs:
+        calibration = path.parent / _field(inputs, "calibration", here, (str,))
+        try:
+            camera = load_camera(calibration)
+        except CalibrationError as err:
+            raise ValueError(f"{here}: field 'calibration': {err}") from None
+        if (camera.width, camera.height) != (crop.image_width, crop.image_height):
+            raise ValueError(f"{here}: field 'calibration' names a {camera.width}x{camera.height} camera but "
+                             f"'image_size' is {crop.image_width}x{crop.image_height}")
     colour = _choice(inputs, "colour", here, tuple(COLOURS), "rgb")
     channels = COLOURS[colour]
     normalisation = []
@@ -156,7 +181,7 @@ def read_description(path):
         heatmaps_output=_field(outputs, "heatmaps", f"{path}: outputs", (int, str)),
         distance_output=_field(outputs, "distance", f"{path}: outputs", (int, str)),
         distance_kind=_choice(outputs, "distance_kind", f"{path}: outputs", DISTANCE_KINDS, "distance"),
-        joints=joints)
+        joints=joints, camera=camera)
 
 
 def write_description(description, path):
@@ -229,7 +254,7 @@ def _pick(outputs, key, what, path):
 
 def _check_camera(description, camera, name):
     crop = description.crop
-    if (camera.width, camera.height) != (crop.image_width, crop.image_height):
+    if description.camera is None and (camera.width, camera.height) != (crop.image_width, crop.image_height):
         raise ValueError(f"calibration {camera.name or '<unnamed>'} is {camera.width}x{camera.height} px but "
                          f"model {name} takes {crop.image_width}x{crop.image_height} frames")
 
@@ -246,6 +271,10 @@ class PoseEstimator:
 
     ``decoding``: how each heatmap gives its joint's ray (:data:`~.network.DECODINGS`; default
     :data:`DECODING`): its sub-cell peak, or its mean ray (:func:`~.network.heatmap_rays`).
+
+    ``camera`` is the wearer's; ``model_camera`` the one the model sees (the description's, else
+    the wearer's), into which :meth:`estimate` maps each frame (``input_remap``, None when the two
+    are the same). :meth:`estimate_crops` takes crops already of the model camera.
     """
 
     def __init__(self, description, runner, camera, name, flip_test=False, decoding=DECODING):
@@ -256,17 +285,17 @@ class PoseEstimator:
         self.description, self.runner, self.camera, self.name = description, runner, camera, name
         self.flip_test, self.decoding = flip_test, decoding
         crop = description.crop
+        model_camera = self.model_camera = description.camera or camera
+        self.input_remap = None if model_camera == camera else InputRemap(camera, model_camera, crop)
         # The mirror about the principal point's column, on the input crop and on the heatmap grid.
-        centre = np.array([camera.cx, camera.cy])
+        centre = np.array([model_camera.cx, model_camera.cy])
         self._input_mirror = self._mirror(crop.fisheye_to_grid(centre, crop.input_size)[0])
         self._map_mirror = self._mirror(crop.fisheye_to_grid(centre, crop.heatmap_size)[0])
         self._reorder = [description.joints.index(n) for n in JOINT_NAMES]
-        self._same_grid = crop == MO2CAP2_CROP
         # What each heatmap cell looks along, for the mean decoding.
-        self._rays = cell_rays(camera, crop, crop.heatmap_size) if decoding == "mean" else None
-        if not self._same_grid:  # where each Mo2Cap2 heatmap cell centre falls on the model's grid
-            xy = crop.fisheye_to_grid(MO2CAP2_CROP.grid_centres(MO2CAP2_CROP.heatmap_size), crop.heatmap_size)
-            self._remap = xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32)
+        self._rays = cell_rays(model_camera, crop, crop.heatmap_size) if decoding == "mean" else None
+        # Where each cell of the published grid falls on the model's, where the two differ.
+        self._remap = heatmap_resampling(model_camera, crop, heatmap_camera(), MO2CAP2_CROP)
         scale = 1.0 / (255.0 * np.asarray(description.std, np.float32))
         self._scale, self._offset = scale, -np.asarray(description.mean, np.float32) / np.asarray(description.std, np.float32)
 
@@ -280,6 +309,13 @@ class PoseEstimator:
         module = prepare_for_inference(network) if prepare else network.eval()
         return cls(BUILTIN, _TorchRunner(module, nhwc_as_channels_last=True), camera, name, flip_test, decoding)
 
+    def for_camera(self, camera):
+        """The same model and settings for another wearer's camera (the model is not loaded again)."""
+        estimator = PoseEstimator(self.description, self.runner, camera, self.name, self.flip_test, self.decoding)
+        if hasattr(self, "metadata"):
+            estimator.metadata = self.metadata
+        return estimator
+
     @property
     def crop(self):
         return self.description.crop
@@ -290,7 +326,9 @@ class PoseEstimator:
 
     def _crops(self, images):
         crop = self.crop
-        batch = image_batch(images, crop)
+        if self.input_remap is not None:
+            return [self.input_remap(image) for image in image_batch(images, self.camera.width, self.camera.height)]
+        batch = image_batch(images, crop.image_width, crop.image_height)
         x0, y0 = crop.origin.astype(int)
         size = (crop.input_size, crop.input_size)
         return [cv2.resize(image[y0:y0 + crop.crop_size, x0:x0 + crop.crop_size], size, interpolation=cv2.INTER_AREA)
@@ -319,7 +357,8 @@ class PoseEstimator:
 
     def estimate_crops(self, crops):
         """Frames already cropped and resized to the model's input (B, S, S, 3) RGB or (B, S, S)
-        mono uint8, e.g. rendered at the crop's pixel centres -> :class:`EstimatorOutput`."""
+        mono uint8 of the model's camera, e.g. rendered at the crop's pixel centres ->
+        :class:`EstimatorOutput`."""
         crops = np.asarray(crops)
         size = self.crop.input_size
         if crops.dtype != np.uint8 or crops.ndim not in (3, 4) or crops.shape[1:3] != (size, size) \
@@ -360,14 +399,14 @@ class PoseEstimator:
 
     def _decode(self, maps, dist):
         d, crop = self.description, self.description.crop
-        if self._same_grid and d.distance_kind == "distance":
-            return decode(maps, dist, self.camera, crop, self.decoding, self._rays)
+        if self._remap is None and d.distance_kind == "distance":
+            return decode(maps, dist, self.model_camera, crop, self.decoding, self._rays)
         maps = np.maximum(maps, 0.0)
-        rays, confidence = joint_rays(maps, self.camera, crop, self.decoding, self._rays)
+        rays, confidence = joint_rays(maps, self.model_camera, crop, self.decoding, self._rays)
         if d.distance_kind == "depth":
             dist = dist / np.maximum(rays[..., 2], MIN_RAY_Z)
         local = rays * dist[..., None]
-        if self._same_grid:
+        if self._remap is None:
             return EstimatorOutput(heatmaps=maps, local_pose=local, confidence=confidence)
         resampled = np.stack([[cv2.remap(m, *self._remap, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
                                for m in frame] for frame in maps])
@@ -434,10 +473,11 @@ def export_model(network, out_dir, fmt, name="estimator"):
 
 
 def estimator_fps(estimator, repeats=50, threads=2, warmup=5):
-    """Median frames/s of :meth:`PoseEstimator.estimate` at batch 1 on a synthetic 1280x1024 RGB
-    frame (preprocessing and decoding included), on ``threads`` torch and OpenCV threads."""
-    crop = estimator.description.crop
-    image = np.random.default_rng(0).integers(0, 256, (crop.image_height, crop.image_width, 3), dtype=np.uint8)
+    """Median frames/s of :meth:`PoseEstimator.estimate` at batch 1 on a synthetic RGB frame of the
+    wearer's camera (preprocessing, any input remap and decoding included), on ``threads`` torch
+    and OpenCV threads."""
+    camera = estimator.camera
+    image = np.random.default_rng(0).integers(0, 256, (camera.height, camera.width, 3), dtype=np.uint8)
     torch_threads, cv_threads = torch.get_num_threads(), cv2.getNumThreads()
     torch.set_num_threads(threads)
     cv2.setNumThreads(threads)

@@ -305,10 +305,11 @@ def prepare_for_inference(model, fuse=True, channels_last=True, trace=False):
     return ready
 
 
-def image_batch(images, crop=MO2CAP2_CROP):
-    """Images as a list of (H, W, 3) RGB or (H, W) mono uint8 arrays; ValueError naming a bad one."""
+def image_batch(images, width=MO2CAP2_CROP.image_width, height=MO2CAP2_CROP.image_height):
+    """Images of ``width`` x ``height`` as a list of (H, W, 3) RGB or (H, W) mono uint8 arrays;
+    ValueError naming a bad one."""
     if isinstance(images, np.ndarray):
-        if images.ndim == 4 or images.ndim == 3 and images.shape[1:] == (crop.image_height, crop.image_width):
+        if images.ndim == 4 or images.ndim == 3 and images.shape[1:] == (height, width):
             batch = list(images)  # a stack of colour (B, H, W, C) or mono (B, H, W) images
         elif images.ndim in (2, 3):
             batch = [images]  # one image
@@ -331,9 +332,9 @@ def image_batch(images, crop=MO2CAP2_CROP):
             image = image[..., 0]
         if not (image.ndim == 2 or image.ndim == 3 and image.shape[-1] == 3):
             raise ValueError(f"{name} has shape {image.shape}, expected (H, W, 3) RGB or (H, W) mono")
-        if image.shape[:2] != (crop.image_height, crop.image_width):
-            raise ValueError(f"{name} is {image.shape[1]}x{image.shape[0]} px, expected "
-                             f"{crop.image_width}x{crop.image_height}")
+        if image.shape[:2] != (height, width):
+            raise ValueError(f"{name} is {image.shape[1]}x{image.shape[0]} px, expected {width}x{height} "
+                             "(the calibration's size)")
         out.append(image)
     return out
 
