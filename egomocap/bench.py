@@ -80,9 +80,9 @@ def optimizer_segment_ms(calibration, mocap=None, passes=3, threads=2):
     from egomocap.paths import REPOSITORY_DATA
 
     torch.set_num_threads(threads)
-    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_msgs_py.fisheye import load_camera
 
-    camera = FisheyeCamera.from_file(calibration)
+    camera = load_camera(calibration)
     inputs = prepare_clip(mocap or REPOSITORY_DATA / BENCH_CLIP, calibration)
     priors = Priors()
     torch.manual_seed(0)
@@ -166,11 +166,11 @@ def estimator_figures(calibration, repeats=9, frames=40, threads=2):
     busy machine slows all alike."""
     import tempfile
 
-    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_msgs_py.fisheye import load_camera
     from ego_pose_estimator.estimator import SHIPPED_MODEL, PoseEstimator, estimator_fps, export_model, load_estimator
     from ego_pose_estimator.network import load_model
 
-    camera = FisheyeCamera.from_file(calibration)
+    camera = load_camera(calibration)
     network = load_model(SHIPPED_MODEL)
     shipped = PoseEstimator.from_network(network, camera, "shipped")  # what load_estimator("shipped") builds
     plain = PoseEstimator.from_network(network, camera, "plain eval", prepare=False)

@@ -7,11 +7,8 @@ bare traceback (CONTRACT.md).
 import argparse
 import faulthandler
 import json
-import math
 import signal
 import sys
-
-import numpy as np
 
 from egomocap.bags import add_bag_commands
 from egomocap.bench import add_bench_command
@@ -34,31 +31,27 @@ class UsageError(Exception):
 
 
 def _calibration(args):
-    from ego_msgs_py.fisheye import FisheyeCamera
+    from ego_msgs_py.calibration_files import load_camera
+    from egomocap.calibration_check import calibration_figures, write_calibration_check
 
-    cam = FisheyeCamera.from_file(args.file)
-    angles = np.radians([0.0, 30.0, 60.0, 90.0])
-    radii = cam.project(np.stack([np.sin(angles), np.zeros(4), np.cos(angles)], -1))[:, 0] - cam.cx
-    # Round trip over a grid covering the image circle, as the camera tests do.
-    u, v = np.meshgrid(np.arange(0.0, cam.width, 4.0), np.arange(0.0, cam.height, 4.0))
-    pixels = np.stack([u.ravel(), v.ravel()], -1)
-    pixels = pixels[cam.inside_circle(pixels)]
-    round_trip = np.linalg.norm(cam.project(cam.unproject(pixels, np.ones(len(pixels)))) - pixels, axis=-1)
-    summary = {
-        "file": str(args.file),
-        "name": cam.name,
-        "size": [cam.width, cam.height],
-        "center": [cam.cx, cam.cy],
-        "image_circle_radius_px": cam.image_circle_radius,
-        "field_of_view_deg": 2.0 * math.degrees(cam.max_angle),
-        "radius_px_at_0_30_60_90_deg": [round(float(r), 3) for r in radii],
-        "round_trip_max_px": float(round_trip.max()),
-    }
+    if (args.image is None) != (args.out is None):
+        raise UsageError("--image FRAME and --out PNG go together")
+    camera = load_camera(args.file)
+    figures = calibration_figures(camera, args.file)
+    if args.image is not None:
+        figures["check_image"] = str(write_calibration_check(camera, args.image, args.out, title=str(args.file)))
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json.dumps(figures, indent=2))
         return
-    for key, value in summary.items():
+    for key, value in figures.items():
         print(f"{key:30s} {value}")
+
+
+def _calibrate(args):
+    from egomocap.calibrate import Board, calibrate
+
+    report = calibrate(args.inputs, Board.parse(args.board, args.square), args.out, topic=args.topic)
+    print("\n".join(report.lines()))
 
 
 def _export_estimator(args):
@@ -74,10 +67,24 @@ def build_parser():
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     calibration = commands.add_parser(
-        "calibration", help="check an OCamCalib fisheye calibration and print its figures")
-    calibration.add_argument("file", help="OCamCalib JSON calibration file")
+        "calibration", help="check a camera calibration (any form) and print its figures; draw it over a frame")
+    calibration.add_argument("file", help="calibration file: OCamCalib JSON, ROS CameraInfo YAML, Kalibr camchain ...")
+    calibration.add_argument("--image", metavar="FRAME", help="a frame of the camera to draw the calibration over")
+    calibration.add_argument("--out", metavar="PNG", help="with --image: the picture to write")
     calibration.add_argument("--json", action="store_true", help="print the summary as JSON")
     calibration.set_defaults(run=_calibration)
+
+    calibrate = commands.add_parser(
+        "calibrate", help="fit a fisheye lens (Kannala-Brandt) to views of a chessboard; write its calibration")
+    calibrate.add_argument("inputs", nargs="+", metavar="IMAGES_OR_FOLDERS",
+                           help="image files and folders of images (png, jpg, jpeg, bmp); with --topic, bags")
+    calibrate.add_argument("--board", required=True, metavar="COLSxROWS", help="inner corners of the board, e.g. 9x6")
+    calibrate.add_argument("--square", required=True, metavar="METRES", help="side of one square in metres")
+    calibrate.add_argument("--out", required=True, metavar="FILE",
+                           help="Kalibr camchain YAML to write (.yaml or .yml); <stem>.camera_info.yaml goes beside it")
+    calibrate.add_argument("--topic", metavar="T",
+                           help="read the images of topic T (Image or CompressedImage) from the inputs, as bags")
+    calibrate.set_defaults(run=_calibrate)
 
     export = commands.add_parser("export-estimator",
                                  help="write our estimator as TorchScript or ONNX + its YAML (for other runtimes)")

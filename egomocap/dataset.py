@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ego_msgs_py.fisheye import FisheyeCamera
+from ego_msgs_py.fisheye import load_camera
 from ego_msgs_py.transforms import apply_transform
 from egomocap.headcam import HeadCamera, egocentric_views
 from egomocap.metrics import align
@@ -133,7 +133,7 @@ def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, n
     excluded = [{"source": str(path), "reason": reason} for path, reason in reasons.items() if reason]
     for entry in excluded:
         progress(f"excluded {entry['source']}: {entry['reason']}")
-    cam = FisheyeCamera.from_file(calibration) if calibration else None
+    cam = load_camera(calibration) if calibration else None
     (out_dir / "slam").mkdir(parents=True, exist_ok=True)
 
     clips, skipped = [], []

@@ -73,6 +73,7 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
     only takes longer. ``during_play(graph, player, bag, probe)`` may act on the graph while a
     bag plays (the tests restart a node; ``probe`` counts /ego/global_pose);
     ``estimator_parameters`` and ``optimizer_parameters`` override the nodes' parameter files.
+    ``calibration`` None: the estimator takes the camera from the bag's CameraInfo, played too.
     Returns a :class:`LiveRun`; the recording is ``out_dir/recording``."""
     from geometry_msgs.msg import PoseArray
 
@@ -85,6 +86,8 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
     recording = out_dir / "recording"
     sliding = (optimizer_parameters or {}).get("latency_mode", DEFAULT_PARAMETERS["latency_mode"]) == "sliding"
     recorded = [t for t in RECORDED_TOPICS if sliding or t != topics.GLOBAL_POSE_REFINED]  # only the sliding mode has it
+    played = PLAYED_TOPICS + ((topics.CAMERA_INFO,) if calibration is None else ())
+    recorded += [topics.CAMERA_INFO] if calibration is None else []  # its second reader, as each played topic has
     parameters = {"ego_pose_estimator": {**input_parameters("compressed"), **(estimator_parameters or {})},
                   "ego_global_optimizer": dict(optimizer_parameters or {})}
     with NodeGraph(calibration, out_dir / "logs", parameters=parameters, env=env) as graph, \
@@ -100,8 +103,7 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
                                     process_group=0)  # out of Ctrl-C's reach: it stops after the play
         try:
             # The recorder on every topic; the nodes too on the inputs and the estimator's outputs.
-            expected = {t: 1 for t in recorded} | {topics.IMAGE_COMPRESSED: 2, topics.HEATMAPS: 2,
-                                                          topics.LOCAL_POSE: 2, topics.CAMERA_ODOM: 2}
+            expected = {t: 1 for t in recorded} | {t: 2 for t in played} | {topics.HEATMAPS: 2, topics.LOCAL_POSE: 2}
             if not probe.wait_for_subscriptions(expected, 30.0):
                 raise RuntimeError("the recorder did not subscribe within 30 s:\n" + _tail(record_log))
             plays = []
@@ -109,7 +111,7 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
             for bag in [bags] if isinstance(bags, (str, Path)) else bags:
                 # Each played topic has two subscribers (a node and the recorder): wait until the
                 # player's publishers have matched both, or the first frames would be lost.
-                play = egomocap_command("bag", "play", bag, "--rate", rate, "--topics", *PLAYED_TOPICS,
+                play = egomocap_command("bag", "play", bag, "--rate", rate, "--topics", *played,
                                         "--wait-for-subscribers", 30, "--min-subscribers", 2)
                 player = subprocess.Popen(play, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                           env=child_environment(env), text=True)

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from ego_msgs_py.skeleton import DRAW_EDGES
-from ego_pose_estimator.estimator import DECODING, FLIP_TEST, load_estimator
+from ego_pose_estimator.estimator import DECODING, FLIP_TEST, PoseEstimator, load_estimator
 from ego_pose_estimator.network import DECODINGS
 from egomocap.estimator_data import DEFAULT_RENDERER, RENDERERS, RenderCache, build_cache
 from egomocap.train_estimator import predict, validation_figures
@@ -75,14 +75,26 @@ def train_cache_calibration(train_cache, calibrations):
     return matching[0]
 
 
+def estimator_fed_as_is(model, calibration, flip_test=FLIP_TEST, decoding=DECODING):
+    """``model`` fed the crops of ``calibration``'s own image as they are, decoded with that camera:
+    how the network meets a rig it never saw. (The live estimator maps a frame of another camera
+    into the model's; the report's renders are crops of each calibration's image, tested as such.)"""
+    from dataclasses import replace
+
+    from ego_msgs_py.fisheye import load_camera
+
+    camera = load_camera(calibration)
+    estimator = load_estimator(model, camera, flip_test=flip_test, decoding=decoding)
+    return PoseEstimator(replace(estimator.description, camera=camera), estimator.runner, camera, str(model),
+                         flip_test, decoding)
+
+
 def train_render_figures(model, train_cache, calibration, frames, flip_test=FLIP_TEST, seed=1, decoding=DECODING):
     """The validation figures of ``model`` on ``frames`` train renders of a train-estimator cache
     (drawn with ``calibration``), sampled with ``seed``."""
-    from ego_msgs_py.fisheye import FisheyeCamera
-
     cache = RenderCache.load(train_cache, "train")
     indices = np.sort(np.random.default_rng(seed).choice(len(cache), min(frames, len(cache)), replace=False))
-    estimator = load_estimator(model, FisheyeCamera.from_file(calibration), flip_test=flip_test, decoding=decoding)
+    estimator = estimator_fed_as_is(model, calibration, flip_test, decoding)
     local, uv, confidence = predict(estimator, cache, indices)
     figures = validation_figures(local, uv, cache.labels, indices, estimator.crop, confidence)
     return {"cache": str(train_cache), "calibration": Path(calibration).name, **figures}
@@ -93,7 +105,6 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
                      decoding=DECODING):
     """Figures and pictures of ``model`` on the val split rendered with each of ``calibrations``
     (and with ``train_cache``, on ``train_frames`` of those train renders: :func:`train_render_figures`)."""
-    from ego_msgs_py.fisheye import FisheyeCamera
 
     train_calibration = train_cache_calibration(train_cache, calibrations) if train_cache is not None else None
     out = Path(out)
@@ -104,7 +115,7 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
     indices = None
     for calibration in calibrations:
         name = Path(calibration).stem
-        estimator = load_estimator(model, FisheyeCamera.from_file(calibration), flip_test=flip_test, decoding=decoding)
+        estimator = estimator_fed_as_is(model, calibration, flip_test, decoding)
         if estimator.crop.input_size != 256:
             raise ValueError(f"{model}: the report renders 256x256 crops; this model takes {estimator.crop.input_size}")
         cache = build_cache(dataset, calibration, Path(cache_dir) / name, "val", looks=1, jobs=jobs, progress=progress,

@@ -47,7 +47,7 @@ import numpy as np
 import torch
 
 from ego_msgs_py.crop import MO2CAP2_CROP
-from ego_msgs_py.fisheye import FisheyeCamera
+from ego_msgs_py.fisheye import load_camera
 from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
 from ego_pose_estimator.estimator import PoseEstimator
 from ego_pose_estimator.network import (NORM_MEAN, NORM_STD, RAY_WEIGHT_POWER, EgoPoseNet, cell_rays, check_config,
@@ -327,7 +327,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     out, cache_dir = Path(out), Path(cache_dir)
-    camera = FisheyeCamera.from_file(calibration)
+    camera = load_camera(calibration)
     initial = start = None
     if init_from:
         initial = start = load_model(init_from)

@@ -96,7 +96,8 @@ def test_made_bag_holds_the_offline_benchmarks_inputs(bags, lossy_seed, estimato
     tracked = np.isfinite(inputs.slam).all(axis=(1, 2))
     assert 0 < tracked.sum() < FRAMES
     assert {t.name: t.count for t in info.topics.values()} == {
-        topics.CAMERA_ODOM: tracked.sum(), topics.IMAGE_COMPRESSED: FRAMES, topics.GT_GLOBAL_POSE: FRAMES}
+        topics.CAMERA_ODOM: tracked.sum(), topics.IMAGE_COMPRESSED: FRAMES, topics.CAMERA_INFO: FRAMES,
+        topics.GT_GLOBAL_POSE: FRAMES}
     assert info.storage == "sqlite3" and info.start_ns == BAG_T0_NS
     assert info.end_ns == BAG_T0_NS + (FRAMES - 1) * FRAME_NS
     made = info.made_by
@@ -114,6 +115,20 @@ def test_made_bag_holds_the_offline_benchmarks_inputs(bags, lossy_seed, estimato
     for i in np.flatnonzero(tracked):
         stamp = BAG_T0_NS + i * FRAME_NS
         assert order.index((stamp, topics.CAMERA_ODOM)) < order.index((stamp, topics.IMAGE_COMPRESSED))
+    for i in range(FRAMES):  # each image's camera comes before it, so a node without a calibration has it
+        stamp = BAG_T0_NS + i * FRAME_NS
+        assert order.index((stamp, topics.CAMERA_INFO)) < order.index((stamp, topics.IMAGE_COMPRESSED))
+
+    # CameraInfo: the calibration's lens as its Kannala-Brandt fit, in the camera frame.
+    from ego_msgs_py.fisheye import load_camera
+
+    infos = [m for _, m in read_messages(bags["png"], topics.CAMERA_INFO)]
+    assert {(m.header.frame_id, m.distortion_model, m.width, m.height) for m in infos} == {
+        (topics.CAMERA_FRAME, "equidistant", 1280, 1024)}
+    lens, truth = convert.camera_info_to_camera(infos[0]), load_camera(CALIBRATION)
+    angles = np.radians(np.linspace(0.0, 95.0, 96))
+    directions = np.stack([np.sin(angles), np.zeros_like(angles), np.cos(angles)], -1)
+    assert np.abs(lens.project(directions) - truth.project(directions)).max() < 0.1
 
     # Odometry: the eval's SLAM on tracked frames, nothing where it lost tracking.
     odometry = {log_time: convert.odometry_to_matrix(m) for log_time, m in read_messages(bags["png"], topics.CAMERA_ODOM)}

@@ -30,7 +30,8 @@ def test_bad_calibration_is_one_line_naming_the_field(tmp_path):
     result = run("calibration", tmp_path / "broken.json")
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
-        f"egomocap calibration: error: calibration file {tmp_path / 'broken.json'}: field 'polynomialW2C' is missing"]
+        f"egomocap calibration: error: calibration file {tmp_path / 'broken.json'} (OCamCalib JSON): field "
+        "'polynomialW2C' is missing"]
 
 
 def test_missing_calibration_file():

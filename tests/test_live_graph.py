@@ -103,6 +103,21 @@ def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
     assert round_trip_mm <= 1.0 and frame_time == pytest.approx(0.04)
 
 
+def test_a_bag_with_camera_info_runs_the_graph_without_a_calibration(bag, tmp_path):
+    """No calibration anywhere: the estimator takes the camera from the bag's CameraInfo (the
+    training lens as its Kannala-Brandt fit, so its frames are remapped), and every frame comes out."""
+    run = live_run(bag, tmp_path, None, dict(os.environ), progress=lambda line: None,
+                   estimator_parameters=LOSSLESS_ESTIMATOR, optimizer_parameters=PATIENT_OPTIMIZER)
+    live = live_results(bag, run.recording)
+    assert sorted(live.stamps_out) == list(live.stamps_in) and len(live.stamps_in) == FRAMES
+    assert np.isfinite(live.world).all()
+    log = (tmp_path / "logs" / "ego_pose_estimator.log").read_text()
+    assert f"camera from {topics.CAMERA_INFO}: 1280x1024 kannala_brandt" in log and "Traceback" not in log
+    assert f"parameter 'calibration' is empty: waiting for the camera on {topics.CAMERA_INFO}" in log
+    print(f"live without a calibration: {({k: round(live.metrics[k], 1) for k in METRIC_KEYS[:3]})}")
+    assert live.metrics["global_mpjpe_mm"] < 150.0
+
+
 def truncated_copy(bag, folder, fraction=0.6):
     """A copy of ``bag`` whose storage file is cut short, as a recorder killed mid-write leaves it."""
     copy = folder / "truncated"

@@ -24,7 +24,8 @@ import cv2
 import numpy as np
 
 from ego_msgs_py.crop import MO2CAP2_CROP
-from ego_msgs_py.fisheye import FisheyeCamera
+from ego_msgs_py.camera_model import CameraModel
+from ego_msgs_py.fisheye import load_camera
 from ego_msgs_py.skeleton import JOINT_NAMES, NUM_JOINTS
 from ego_msgs_py.transforms import invert_transform
 
@@ -82,7 +83,7 @@ class MeshRenderer:
 
     @classmethod
     def from_file(cls, path, **kwargs):
-        return cls(FisheyeCamera.from_file(path), **kwargs)
+        return cls(load_camera(path), **kwargs)
 
     def pixel_grid(self, size):
         key = "full" if size == "full" else int(size)
@@ -212,7 +213,7 @@ def benchmark_mesh_renderer(camera, dataset_clip, frames=25, size=256, seed=0, r
     {"frames", "repeats", "median_ms", "frames_per_second"}: per frame."""
     import torch
 
-    camera = camera if isinstance(camera, FisheyeCamera) else FisheyeCamera.from_file(camera)
+    camera = camera if isinstance(camera, CameraModel) else load_camera(camera)
     renderer = MeshRenderer(camera)
     rng = np.random.default_rng(seed)
     with np.load(dataset_clip) as data:

@@ -1,7 +1,7 @@
 """Render the wearer's body as the head-mounted, downward-looking fisheye camera sees it.
 
 Every output pixel's colour comes from one ray through that pixel's fisheye position, from
-``FisheyeCamera.rays``: for the full image every sensor pixel (integer = pixel centre), for an
+``camera.rays``: for the full image every sensor pixel (integer = pixel centre), for an
 ``S``-pixel network crop the centres ``crop.grid_centres(S)`` (the Mo2Cap2 crop: central
 1024x1024 columns, so a 256 crop pixel is a 4x4 fisheye block). The crop is ray-cast directly at
 its pixel centres, not rendered at full size and resized. Pixels outside the image circle are black.
@@ -37,7 +37,8 @@ import cv2
 import numpy as np
 
 from ego_msgs_py.crop import MO2CAP2_CROP
-from ego_msgs_py.fisheye import FisheyeCamera
+from ego_msgs_py.camera_model import CameraModel
+from ego_msgs_py.fisheye import load_camera
 from ego_msgs_py.skeleton import DRAW_EDGES, JOINT_NAMES, NUM_JOINTS
 
 from .body import (FIRST_BODY_PART, MEAN_LOCAL_POSE, MEAN_POSE_CAMERA, PART_BACKGROUND, PART_FLOOR, BodyShape,
@@ -159,7 +160,7 @@ class FisheyeRenderer:
 
     @classmethod
     def from_file(cls, path, **kwargs):
-        return cls(FisheyeCamera.from_file(path), **kwargs)
+        return cls(load_camera(path), **kwargs)
 
     # ----------------------------------------------------------------------------- geometry
 
@@ -317,12 +318,12 @@ class FisheyeRenderer:
 def benchmark_renderer(camera, sizes=(256, "full"), repeats=7, seed=0):
     """Median frames per second of :meth:`FisheyeRenderer.render` on the mean pose, per size.
 
-    ``camera``: a FisheyeCamera or a calibration path. The grids' rays are computed before the
+    ``camera``: a camera model or a calibration path. The grids' rays are computed before the
     timed runs (a one-off per renderer). Each repeat draws a new appearance (seed + repeat).
     Returns {"calibration", "repeats", "sizes": {str(size): {"rays", "median_ms", "frames_per_second"}}}
     (rays: the pixels inside the image circle, one ray each).
     """
-    camera = camera if isinstance(camera, FisheyeCamera) else FisheyeCamera.from_file(camera)
+    camera = camera if isinstance(camera, CameraModel) else load_camera(camera)
     renderer = FisheyeRenderer(camera)
     head = MEAN_POSE_CAMERA.camera_from_head()
     world = standing_world_from_camera(MEAN_LOCAL_POSE)
@@ -421,7 +422,7 @@ def mean_pose_pictures(camera, directory, seed=0):
     """Write docs/render_mean_pose.png (the mean pose, full size and as the 256 crop, joints drawn)
     and docs/render_heatmaps.png (the crop with its heatmaps) into ``directory``."""
     renderer = camera if isinstance(camera, FisheyeRenderer) else FisheyeRenderer(
-        camera if isinstance(camera, FisheyeCamera) else FisheyeCamera.from_file(camera))
+        camera if isinstance(camera, CameraModel) else load_camera(camera))
     head = MEAN_POSE_CAMERA.camera_from_head()
     world = standing_world_from_camera(MEAN_LOCAL_POSE)
     full = renderer.render(MEAN_LOCAL_POSE, head, world, seed, "full")

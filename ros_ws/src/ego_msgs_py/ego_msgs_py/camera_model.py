@@ -60,9 +60,8 @@ def parameter_error(parameter, problem):
 
 def finite_number(value, parameter):
     """``value`` as a float, or a CalibrationError naming ``parameter``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise parameter_error(parameter, f"must be a finite number, got {value!r}")
-    if not math.isfinite(value):
+    number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if not number or not math.isfinite(value):
         raise parameter_error(parameter, f"must be a finite number, got {value!r}")
     return float(value)
 
@@ -81,6 +80,7 @@ def _whole_pixels(value, parameter):
     return int(number)
 
 
+# The array functions the model formulas call, numpy flavour; torch_ops() has the same names.
 NUMPY_OPS = SimpleNamespace(
     sqrt=np.sqrt, exp=np.exp, sin=np.sin, cos=np.cos, atan2=np.arctan2, hypot=np.hypot, where=np.where,
     clamp=lambda x, lo=None, hi=None: np.clip(x, lo, hi),
