@@ -373,13 +373,15 @@ def _cdr(msg, msgtype):
 
 
 def _image_cdr(crop_image, crop, kind, stamp_ns):
-    """The CDR bytes of one frame's image message (runs in the encoding threads)."""
+    """The CDR bytes of one frame's image message (runs in the encoding threads); ``crop`` None:
+    ``crop_image`` is the full frame already."""
     import cv2
     from sensor_msgs.msg import CompressedImage
 
     from ego_msgs_py import convert, topics
 
-    frame, header = fisheye_frame(crop_image, crop), _header(stamp_ns, topics.CAMERA_FRAME)
+    frame = crop_image if crop is None else fisheye_frame(crop_image, crop)
+    header = _header(stamp_ns, topics.CAMERA_FRAME)
     if kind == "raw":
         return _cdr(convert.numpy_to_image(frame, "rgb8", header), "sensor_msgs/msg/Image")
     ok, png = cv2.imencode(".png", cv2.cvtColor(frame, cv2.COLOR_RGB2BGR),
@@ -427,7 +429,7 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
     from ego_msgs_py import convert, topics
     from ego_msgs_py.fisheye import load_camera
     from ego_pose_estimator.estimator import load_estimator
-    from egomocap.evaluate import egocentric_trajectory, rendered_crops
+    from egomocap.evaluate import egocentric_trajectory, full_frames, rendered_crops
     from egomocap.paths import default_calibration
 
     began = time.perf_counter()
@@ -446,7 +448,14 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
     if not calibration.is_file():
         raise ValueError(f"calibration {calibration}: no such file")
     camera = load_camera(calibration)
-    crop = load_estimator(model, camera).crop
+    estimator = load_estimator(model, camera)
+    # A camera other than the model's is rendered at its full resolution, as it would record, for
+    # the estimator to map into the model's; the training camera at the crop, as the eval renders it.
+    full = estimator.input_remap is not None
+    if full and renderer != "mesh":
+        raise ValueError(f"calibration {calibration}: a camera other than the model's is rendered at full resolution, "
+                         "which the mesh renderer does (--renderer mesh)")
+    crop = None if full else estimator.crop
     camera_info = convert.camera_to_camera_info(camera)  # an OCamCalib lens as its Kannala-Brandt fit
 
     clip = egocentric_trajectory(mocap, seed, max_frames=max_frames, renderer=renderer)  # as `egomocap eval`
@@ -477,7 +486,8 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
             # PNG encoding (OpenCV releases the GIL) of one batch overlaps the rendering of the next.
             with ThreadPoolExecutor(max_workers=2) as encoders:
                 pending = []
-                for start, crops in rendered_crops(camera, crop, clip, seed):
+                batches = full_frames(camera, clip, seed) if full else rendered_crops(camera, crop, clip, seed)
+                for start, crops in batches:
                     encoded = [encoders.submit(_image_cdr, c, crop, images, BAG_T0_NS + (start + k) * FRAME_NS)
                                for k, c in enumerate(crops)]
                     for index, future in pending:

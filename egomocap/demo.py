@@ -301,6 +301,6 @@ def add_demo_command(commands):
     parser = commands.add_parser("demo", help="bag make -> node graph -> play -> record -> metrics, on the demo clip")
     parser.add_argument("--out", default="demo_out", help="output folder (default demo_out/; must be new or empty)")
     parser.add_argument("--mocap", help=f"mocap clip (default: data/{DEMO_CLIP}, a held-out test clip)")
-    parser.add_argument("--calibration", help="OCamCalib JSON (default: the Mo2Cap2 rig)")
+    parser.add_argument("--calibration", help="the camera's calibration, any form of docs/cameras.md (default: the Mo2Cap2 rig)")
     parser.add_argument("--seconds", type=float, default=DEMO_SECONDS, help="how much of the clip (default 20)")
     parser.set_defaults(run=lambda args: run_demo(args.out, args.mocap, args.calibration, args.seconds) and None)

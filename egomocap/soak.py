@@ -211,7 +211,7 @@ def add_soak_command(commands):
     parser.add_argument("--minutes", type=float, required=True, help="how long to keep replaying")
     parser.add_argument("--out", default="soak_out", help="output folder (default soak_out/; must be new or empty)")
     parser.add_argument("--mocap", help=f"mocap clip (default: data/{DEMO_CLIP})")
-    parser.add_argument("--calibration", help="OCamCalib JSON (default: the Mo2Cap2 rig)")
+    parser.add_argument("--calibration", help="the camera's calibration, any form of docs/cameras.md (default: the Mo2Cap2 rig)")
     parser.add_argument("--seconds", type=float, default=DEMO_SECONDS, help="how much of the clip one replay plays")
     parser.add_argument("--replays", type=int, help="stop after this many replays, if the minutes have not run out")
     parser.set_defaults(run=lambda args: run_soak(args.minutes, args.out, args.calibration, args.mocap,

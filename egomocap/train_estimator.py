@@ -462,6 +462,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
             "train_renders": len(train), "val_frames": len(val_indices), "looks": looks, "renderer": renderer,
             "train_images": train_images,
             "calibration": Path(calibration).name, "calibration_sha256": file_digest(calibration),
+            "calibration_text": Path(calibration).read_text(),  # the estimator maps other cameras into it
             "mocap_sources": sorted({c["source"] for c in dataset_manifest["clips"] if c["split"] in ("train", "val")}),
         },
         "training": {"steps": steps, "batch": batch, "lr": lr, "weight_decay": weight_decay, "warmup": warmup,
@@ -488,7 +489,7 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
 def add_train_estimator_command(commands):
     parser = commands.add_parser("train-estimator", help="train the fisheye pose network on renders of a dataset")
     parser.add_argument("--data", required=True, help="folder written by `egomocap dataset`")
-    parser.add_argument("--calibration", help="OCamCalib JSON of the rendered camera (default: the Mo2Cap2 rig)")
+    parser.add_argument("--calibration", help="calibration of the rendered camera, any form of docs/cameras.md (default: the Mo2Cap2 rig)")
     parser.add_argument("--out", required=True, help="folder for estimator.pt and estimator.json")
     parser.add_argument("--cache", default="data/estimator_cache",
                         help="folder for the cached renders and the checkpoint (default: data/estimator_cache)")

@@ -118,3 +118,27 @@ def test_heatmaps_of_a_model_on_another_camera_land_on_the_heatmap_cameras_grid(
     on_model = MO2CAP2_CROP.fisheye_to_grid(moved.project(point), 64)
     # The model's heatmap cell the published cell reads is the one that looks along the point's ray.
     assert np.hypot(xs[i, j] - on_model[0], ys[i, j] - on_model[1]) < 1.0
+
+
+def test_a_network_trained_on_another_camera_sees_that_camera(tmp_path):
+    """train-estimator keeps the calibration's text in the model's record: the estimator maps
+    frames into that camera, and its heatmaps onto the heatmap camera's grid."""
+    import torch
+
+    from ego_pose_estimator.network import EgoPoseNet, save_model
+
+    moved_file = tmp_path / "moved.json"
+    data = json.loads(CALIBRATIONS["mo2cap2"].read_text())
+    data["intrinsic"][0][2] -= 45.0
+    moved_file.write_text(json.dumps(data))
+    torch.manual_seed(0)
+    save_model(EgoPoseNet().eval(), tmp_path / "moved.pt", {"data": {"calibration": "moved.json",
+                                                                   "calibration_text": moved_file.read_text()}})
+    estimator = load_estimator(tmp_path / "moved.pt", heatmap_camera())
+    assert estimator.model_camera == load_camera(moved_file) and estimator.input_remap is not None
+    assert estimator.estimate(np.zeros((1024, 1280, 3), np.uint8)).heatmaps.shape == (1, 15, 64, 64)
+    assert load_estimator(tmp_path / "moved.pt", load_camera(moved_file)).input_remap is None
+    save_model(EgoPoseNet().eval(), tmp_path / "unknown.pt", {"data": {"calibration": "mine.json",
+                                                                     "calibration_sha256": "0" * 64}})
+    with pytest.raises(ValueError, match="trained on calibration mine.json, which its record does not keep"):
+        load_estimator(tmp_path / "unknown.pt", heatmap_camera())

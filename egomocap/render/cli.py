@@ -46,7 +46,7 @@ def add_render_command(subparsers):
         "render", help="fisheye images + ground-truth heatmaps from egocentric sequences")
     parser.add_argument("--sequences", nargs="+", required=True, metavar="DIR_OR_NPZ",
                         help="sequence npz files, or folders of them")
-    parser.add_argument("--calibration", required=True, metavar="FILE", help="OCamCalib JSON calibration (1280x1024)")
+    parser.add_argument("--calibration", required=True, metavar="FILE", help="calibration, any form of docs/cameras.md (1280x1024)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder: one sub-folder per sequence")
     parser.add_argument("--size", choices=("256", "full"), default="256",
                         help="256: the Mo2Cap2 network crop (default); full: the 1280x1024 image")

@@ -51,6 +51,12 @@ def load_camera(path):
     except UnicodeDecodeError as err:
         raise CalibrationError(f"calibration file {path}: not a text file (byte {err.start} is not UTF-8), "
                                "so neither JSON, YAML nor calib_results.txt") from None
+    return camera_from_text(text, path)
+
+
+def camera_from_text(text, path):
+    """The camera of a calibration file's text (a model's training record keeps it), ``path``
+    naming it in errors."""
     if not text.strip():
         raise CalibrationError(f"calibration file {path}: is empty")
 

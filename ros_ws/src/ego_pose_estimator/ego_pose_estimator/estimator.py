@@ -47,7 +47,7 @@ when the two cameras are the same. Frames must have the size their calibration n
 """
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -56,6 +56,7 @@ import torch
 import yaml
 
 from ego_msgs_py.crop import MO2CAP2_CROP, CropGeometry, heatmap_camera
+from ego_msgs_py.calibration_files import camera_from_text
 from ego_msgs_py.fisheye import CalibrationError, load_camera
 from ego_msgs_py.skeleton import JOINT_INDEX, JOINT_NAMES, MIRROR, NUM_JOINTS
 
@@ -252,6 +253,27 @@ def _pick(outputs, key, what, path):
 
 # ------------------------------------------------------------------------------------ estimator
 
+# The Mo2Cap2 rig's calibration file, which every network trained before the records kept the
+# calibration's text was trained on.
+_MO2CAP2_CALIBRATION_SHA256 = "612d737266cf323151186a067d5482f61f84d4cd938e71a6c719ef5f59d0aa8d"
+
+
+def trained_camera(metadata, name="network"):
+    """The camera a network of `egomocap train-estimator` saw: the calibration text its record
+    keeps, else the heatmap camera (the Mo2Cap2 rig), which a record that names only the file's
+    digest must name."""
+    data = metadata.get("data") if isinstance(metadata.get("data"), dict) else {}
+    if "calibration_text" in data:
+        try:
+            return camera_from_text(data["calibration_text"], f"{name}'s training calibration")
+        except CalibrationError as err:
+            raise ValueError(str(err)) from None
+    if data.get("calibration_sha256", _MO2CAP2_CALIBRATION_SHA256) != _MO2CAP2_CALIBRATION_SHA256:
+        raise ValueError(f"{name}: trained on calibration {data.get('calibration')}, which its record does not keep; "
+                         "retrain it with this version of `egomocap train-estimator`")
+    return heatmap_camera()
+
+
 def _check_camera(description, camera, name):
     crop = description.crop
     if description.camera is None and (camera.width, camera.height) != (crop.image_width, crop.image_height):
@@ -305,9 +327,11 @@ class PoseEstimator:
 
     @classmethod
     def from_network(cls, network, camera, name="network", prepare=True, flip_test=False, decoding=DECODING):
-        """Our :class:`~.network.EgoPoseNet`, prepared for inference unless ``prepare`` is False."""
+        """Our :class:`~.network.EgoPoseNet`, prepared for inference unless ``prepare`` is False;
+        its camera the one its training record names (:func:`trained_camera`)."""
         module = prepare_for_inference(network) if prepare else network.eval()
-        return cls(BUILTIN, _TorchRunner(module, nhwc_as_channels_last=True), camera, name, flip_test, decoding)
+        description = replace(BUILTIN, camera=trained_camera(getattr(network, "metadata", None) or {}, name))
+        return cls(description, _TorchRunner(module, nhwc_as_channels_last=True), camera, name, flip_test, decoding)
 
     def for_camera(self, camera):
         """The same model and settings for another wearer's camera (the model is not loaded again)."""
