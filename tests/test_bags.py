@@ -214,7 +214,7 @@ def test_bad_input_is_one_line_and_exit_2(bags, tmp_path, capsys):
 def test_play_into_record_keeps_every_message_byte_for_byte(bags, processes, tmp_path):
     bag = bags["raw"]  # full-size rgb8 frames: the shared-memory transport's case
     recording = tmp_path / "recording"
-    recorded_topics = [topics.CAMERA_ODOM, topics.IMAGE_RAW, topics.GT_GLOBAL_POSE]
+    recorded_topics = [topics.CAMERA_ODOM, topics.IMAGE_RAW, topics.CAMERA_INFO, topics.GT_GLOBAL_POSE]
     record = processes.start(egomocap("bag", "record", "--out", recording, *recorded_topics), name="record")
     began = time.time_ns()
     play = processes.start(egomocap("bag", "play", bag, "--wait-for-subscribers", 30), name="play")

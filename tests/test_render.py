@@ -263,8 +263,8 @@ def test_render_command_rejects_missing_files_and_bad_calibrations(tmp_path):
     _write_sequence(tmp_path / "walk.npz")
     with pytest.raises(ValueError, match=r"nothing.npz: no such file or folder"):
         _cli(["--sequences", tmp_path / "nothing.npz", "--calibration", CALIBRATIONS["mo2cap2"], "--out", tmp_path])
-    (tmp_path / "bad.json").write_text("{}")
-    with pytest.raises(ValueError, match=r"bad.json: field 'size' is missing"):
+    (tmp_path / "bad.json").write_text('{"intrinsic": [[500, 0, 640, 0], [0, 500, 512, 0]]}')
+    with pytest.raises(ValueError, match=r"bad.json \(OCamCalib JSON\): field 'size' is missing"):
         _cli(["--sequences", tmp_path / "walk.npz", "--calibration", tmp_path / "bad.json", "--out", tmp_path])
     (tmp_path / "junk.npz").write_text("not a zip")
     with pytest.raises(ValueError, match=r"junk.npz: not a readable npz file"):
