@@ -369,7 +369,10 @@ def _cdr(msg, msgtype):
     from rclpy.serialization import serialize_message
 
     store = _typestore()
-    return bytes(store.serialize_cdr(store.deserialize_cdr(serialize_message(msg), msgtype), msgtype))
+    data = bytes(store.serialize_cdr(store.deserialize_cdr(serialize_message(msg), msgtype), msgtype))
+    # rosbags ends a message at its last byte (CameraInfo: at its closing bool); DDS carries it
+    # padded to 4 bytes, so a recording of the played bag holds it so: pad as that, with zeros.
+    return data + bytes(-len(data) % 4)
 
 
 def _image_cdr(crop_image, crop, kind, stamp_ns):
