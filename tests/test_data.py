@@ -221,5 +221,5 @@ def test_the_manifest_lists_every_file_of_the_full_data_set_with_its_sha256():
         data = (FULL_DATA / path).read_bytes()
         assert (len(data), sha256(data)) == (item["size"], item["sha256"]), path
     present = {str(p.relative_to(FULL_DATA)) for p in FULL_DATA.rglob("*") if p.is_file()}
-    assert present - set(listed) <= {"README.md", "mocap_more/README.md", "mocap/cmu_amp_npy/SOURCE.md",
+    assert present - set(listed) <= {"README.md", "mocap_more/README.md", "environments/README.md", "mocap/cmu_amp_npy/SOURCE.md",
                                      "mocap/cmu_bvh_iclone/SOURCE.md", RECORD}

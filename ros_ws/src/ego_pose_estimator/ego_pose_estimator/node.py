@@ -163,7 +163,7 @@ class PoseEstimatorNode(Node):
                 image = image_to_rgb(msg)
                 expected = (self.estimator.camera.width, self.estimator.camera.height)
                 if (image.shape[1], image.shape[0]) != expected:
-                    self._wrong_size(msg, image.shape[1], image.shape[0], expected)
+                    self._wrong_size(image.shape[1], image.shape[0], expected)
                     continue
                 out = self.estimator.estimate(image)
             except ValueError as err:  # MessageError and the estimator's image checks
@@ -180,7 +180,7 @@ class PoseEstimatorNode(Node):
                 raise
             self.processed += 1
 
-    def _wrong_size(self, msg, width, height, expected):
+    def _wrong_size(self, width, height, expected):
         """A frame whose size is not its calibration's: counted, logged once per size."""
         self.rejected += 1
         self.wrong_size += 1
