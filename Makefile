@@ -25,7 +25,7 @@ INSTALL_LOG := $(VENV)/install.log
 $(INSTALLED): constraints.txt pyproject.toml
 	@test -x $(BIN)/python || { echo "install: venv $(VENV) ($$($(PYTHON) --version))"; $(PYTHON) -m venv $(VENV); }
 	@echo "install: Python packages (pip, pinned by constraints.txt; log: $(INSTALL_LOG))"
-	@{ $(PIP) install -c constraints.txt pip setuptools && $(PIP) install -c constraints.txt -e '.[dev,render]'; } \
+	@{ $(PIP) install -c constraints.txt pip setuptools && $(PIP) install -c constraints.txt -e '.[dev,render,train]'; } \
 		>$(INSTALL_LOG) 2>&1 || { tail -n 30 $(INSTALL_LOG); echo "install: pip failed (whole log: $(INSTALL_LOG))"; exit 1; }
 	@touch $@
 

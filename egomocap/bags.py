@@ -425,9 +425,10 @@ class MakeSummary:
 
 
 def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", images="png", seed=0, model="shipped",
-             renderer=DEFAULT_RENDERER):
+             renderer=DEFAULT_RENDERER, environments=None):
     """Write the bag of one mocap clip (module docstring) to ``out``, which must not exist; the
-    first ``max_frames`` frames (default all). Written under a temporary name and renamed when
+    first ``max_frames`` frames (default all); ``environments``: a folder of panoramas the clip
+    may be set in (None: a procedural room). Written under a temporary name and renamed when
     complete, so a failed make leaves nothing. Returns a :class:`MakeSummary`."""
     from ego_msgs_py import convert, topics
     from ego_msgs_py.fisheye import load_camera
@@ -461,7 +462,11 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
     crop = None if full else estimator.crop
     camera_info = convert.camera_to_camera_info(camera)  # an OCamCalib lens as its Kannala-Brandt fit
 
-    clip = egocentric_trajectory(mocap, seed, max_frames=max_frames, renderer=renderer)  # as `egomocap eval`
+    if environments and renderer != "mesh":
+        raise ValueError("--environments are drawn by the mesh renderer; pass --environments none with "
+                         "--renderer capsules")
+    clip = egocentric_trajectory(mocap, seed, max_frames=max_frames, renderer=renderer,
+                                 environments=environments)  # as `egomocap eval`
     local, joints, slam = clip.local, clip.gt_global, clip.slam
     image_topic, image_type = ((topics.IMAGE_COMPRESSED, "sensor_msgs/msg/CompressedImage") if images == "png"
                                else (topics.IMAGE_RAW, "sensor_msgs/msg/Image"))
@@ -957,7 +962,7 @@ def convert_bag(source, out, storage="sqlite3", warn=print):
 
 
 def add_bag_commands(commands):
-    from egomocap.paths import default_calibration
+    from egomocap.paths import add_environments_option, default_calibration
 
     bag = commands.add_parser("bag", help="make a demo bag from mocap; play a bag into the graph; record topics")
     actions = bag.add_subparsers(dest="bag_command", required=True, metavar="ACTION")
@@ -977,6 +982,7 @@ def add_bag_commands(commands):
     make.add_argument("--model", default="shipped", help="the estimator whose input crop the frames are rendered at")
     make.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER,
                       help="an anny mesh posed from the mocap, or capsule bodies on its skeleton (as `egomocap eval`)")
+    add_environments_option(make)
     make.set_defaults(run=_run_make)
 
     play = actions.add_parser("play", help="publish a bag's messages at their recorded timing")
@@ -1021,8 +1027,10 @@ def _run_make(args):
         if not args.seconds > 0:
             raise ValueError(f"--seconds must be positive (got {args.seconds})")
         max_frames = max(1, int(round(args.seconds * FPS)))
+    from egomocap.paths import environments_option
+
     print(make_bag(args.mocap, args.out, args.calibration, max_frames, args.storage, args.images, args.seed,
-                   args.model, args.renderer).line())
+                   args.model, args.renderer, environments_option(args.environments, args.renderer)).line())
 
 
 def _warn(line):

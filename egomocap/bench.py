@@ -156,19 +156,21 @@ def input_remap_figures(repeats=200, threads=2):
     return {key: round(value, 3) for key, value in figures.items()} | {"input_remap_table_ms": round(table_ms, 1)}
 
 
-def estimator_figures(calibration, repeats=9, frames=40, threads=2):
+def estimator_figures(calibration, repeats=9, frames=40, threads=2, compare_model=None):
     """``estimator_fps``: the shipped estimator as the node runs it (torch, BatchNorm folded,
     channels-last), batch 1, ``threads`` threads, a full 1280x1024 frame's crop, resize and
     normalisation and the peak decoding included; median over ``repeats`` runs of the median
     frame rate of ``frames`` frames. Beside it the same network exported to ONNX and run by ONNX
     Runtime, the plain eval-mode network without the inference preparation, and the shipped one
     with the flip test (``estimator_fps_flip_test``), interleaved with it run by run so that a
-    busy machine slows all alike."""
+    busy machine slows all alike. ``compare_model``: another network file (e.g. the one the shipped
+    network replaced), measured in the same runs under torch and ONNX Runtime
+    (``compared_model``)."""
     import tempfile
 
     from ego_msgs_py.fisheye import load_camera
     from ego_pose_estimator.estimator import SHIPPED_MODEL, PoseEstimator, estimator_fps, export_model, load_estimator
-    from ego_pose_estimator.network import load_model
+    from ego_pose_estimator.network import load_model, parameter_count
 
     camera = load_camera(calibration)
     network = load_model(SHIPPED_MODEL)
@@ -177,16 +179,26 @@ def estimator_figures(calibration, repeats=9, frames=40, threads=2):
     flipped = PoseEstimator.from_network(network, camera, "flip test", flip_test=True)
     with tempfile.TemporaryDirectory() as folder:
         onnx = load_estimator(export_model(network, folder, "onnx"), camera, threads=threads)
-        rates = {"shipped": [], "onnxruntime": [], "plain_eval": [], "flip_test": []}
+        estimators = [("shipped", shipped), ("onnxruntime", onnx), ("plain_eval", plain), ("flip_test", flipped)]
+        if compare_model:
+            other = load_model(compare_model)
+            estimators += [("compared", PoseEstimator.from_network(other, camera, "compared")),
+                           ("compared_onnxruntime", load_estimator(export_model(other, folder, "onnx", "compared"),
+                                                                   camera, threads=threads))]
+        rates = {name: [] for name, _ in estimators}
         for _ in range(repeats):
-            for name, estimator in (("shipped", shipped), ("onnxruntime", onnx), ("plain_eval", plain),
-                                    ("flip_test", flipped)):
+            for name, estimator in estimators:
                 rates[name].append(estimator_fps(estimator, repeats=frames, threads=threads))
     medians = {name: round(float(np.median(values)), 1) for name, values in rates.items()}
-    return {"estimator_fps": medians["shipped"], "estimator_fps_flip_test": medians["flip_test"],
-            "estimator_fps_by_backend": {"torch_fused_channels_last": medians["shipped"],
-                                         "onnxruntime": medians["onnxruntime"],
-                                         "torch_plain_eval": medians["plain_eval"]}}
+    figures = {"estimator_fps": medians["shipped"], "estimator_fps_flip_test": medians["flip_test"],
+               "estimator_fps_by_backend": {"torch_fused_channels_last": medians["shipped"],
+                                            "onnxruntime": medians["onnxruntime"],
+                                            "torch_plain_eval": medians["plain_eval"]}}
+    if compare_model:
+        figures["compared_model"] = {"file": str(compare_model), "parameters": parameter_count(other),
+                                     "estimator_fps": medians["compared"],
+                                     "estimator_fps_onnxruntime": medians["compared_onnxruntime"]}
+    return figures
 
 
 # 10 + 8k frames: every frame but the last two leaves in a full segment; those two wait for the
@@ -267,12 +279,12 @@ def mesh_renderer_figures(calibration, repeats=3):
     return {"renderer_fps": result["frames_per_second"], "renderer": {"mesh": "anny, 13,718 vertices", **result}}
 
 
-def run_bench(calibration, repeats=9, latency_runs=3):
+def run_bench(calibration, repeats=9, latency_runs=3, compare_model=None):
     from egomocap.render import benchmark_renderer
 
     capsules = benchmark_renderer(calibration, sizes=(256,), repeats=repeats)
     return {
-        **estimator_figures(calibration, repeats),
+        **estimator_figures(calibration, repeats, compare_model=compare_model),
         **input_remap_figures(),
         **mesh_renderer_figures(calibration),
         "capsule_renderer_fps": capsules["sizes"]["256"]["frames_per_second"],
@@ -286,9 +298,12 @@ def run_bench(calibration, repeats=9, latency_runs=3):
 def add_bench_command(commands):
     parser = commands.add_parser("bench", help="performance benchmarks (medians) -> BENCH.json")
     parser.add_argument("--out", required=True, help="output JSON file")
-    parser.add_argument("--calibration", help="fisheye calibration (default: the Mo2Cap2 rig's in the shared data)")
+    parser.add_argument("--calibration", help="fisheye calibration (default: the Mo2Cap2 rig's, in the repository's "
+                        "data/calibration)")
     parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--latency-runs", type=int, default=3, help="live runs of the node graph for the latency")
+    parser.add_argument("--compare-model", metavar="PT", help="another network of train-estimator (e.g. the one the "
+                        "shipped network replaced) timed in the same runs, torch and ONNX Runtime")
     parser.set_defaults(run=_run_bench)
 
 
@@ -297,6 +312,10 @@ def _run_bench(args):
 
     if args.latency_runs < 1:
         raise ValueError(f"--latency-runs must be at least 1 (got {args.latency_runs})")
-    figures = run_bench(args.calibration or default_calibration(), args.repeats, args.latency_runs)
+    if args.compare_model:
+        from ego_pose_estimator.network import load_model
+
+        load_model(args.compare_model)  # a bad file stops here, before minutes of benchmarks
+    figures = run_bench(args.calibration or default_calibration(), args.repeats, args.latency_runs, args.compare_model)
     Path(args.out).write_text(json.dumps(figures, indent=2))
     print(json.dumps(figures, indent=2))

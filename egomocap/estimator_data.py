@@ -115,10 +115,21 @@ def _donor_chunks(paths):
     return draw
 
 
-def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0, donor_paths=()):
+@functools.lru_cache(maxsize=None)
+def environment_set(folder):
+    """The :class:`~egomocap.render.environment.EnvironmentSet` of ``folder``, once per process."""
+    from egomocap.render.environment import EnvironmentSet
+
+    return EnvironmentSet(folder)
+
+
+def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0, donor_paths=(), environments=None,
+                 panorama_share=None):
     """(frame, camera-frame label joints) of a chunk drawn as one anny body in one look; with
     probability ``pose_mix`` its pose is composed with limbs of ``donor_paths``' sequences
-    (:mod:`egomocap.render.pose_mix`)."""
+    (:mod:`egomocap.render.pose_mix`); ``environments``: a folder of panoramas the looks may be
+    set in, ``panorama_share`` of the looks (None: the default share;
+    :meth:`~egomocap.render.looks.MeshLook.sample`)."""
     from ego_msgs_py.transforms import apply_transform, invert_transform
     from egomocap.render.anny_body import AnnyBody, BodyShape
     from egomocap.render.cli import name_seed
@@ -128,7 +139,9 @@ def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0
     cam_to_world = sequence["cam_to_world"][start:stop]
     rng = np.random.default_rng([seed, name_seed(chunk_name)])
     body = AnnyBody(BodyShape.sample(rng))
-    look = MeshLook.sample(rng, body, cam_to_world[:, :3, 3])
+    share = {} if panorama_share is None else {"panorama_share": panorama_share}
+    look = MeshLook.sample(rng, body, cam_to_world[:, :3, 3], environment_set(environments) if environments else None,
+                           **share)
     world_joints = apply_transform(cam_to_world, sequence["local"][start:stop])
     world_from_head = cam_to_world @ invert_transform(sequence["camera_from_head"])
     # Its own generator, so that pose_mix=0 draws the same bodies and looks as before it existed.
@@ -154,11 +167,11 @@ def _one_thread():
 
 def _render_chunk(task):
     """Worker: one chunk of one clip in one look -> (images, labels)."""
-    kind, calibration, path, clip_index, name, start, stop, seed, pose_mix, donor_paths = task
+    kind, calibration, path, clip_index, name, start, stop, seed, pose_mix, donor_paths, environments, share = task
     renderer = _renderer(kind, calibration)
     if kind == "mesh":
         frames = _mesh_frames(renderer, load_sequence(path), f"{name}/{start}", start, stop, seed, pose_mix,
-                              donor_paths)
+                              donor_paths, environments, share)
     else:
         frames = _capsule_frames(renderer, load_sequence(path), f"{name}/{start}", start, stop, seed)
     images, labels = [], {key: [] for key in LABEL_KEYS}
@@ -174,14 +187,17 @@ def _render_chunk(task):
     return np.stack(images), {key: np.asarray(value) for key, value in labels.items()}
 
 
-def _chunk_tasks(kind, calibration, clips, looks, chunk, seed, pose_mix=0.0, first_look=0):
+def _chunk_tasks(kind, calibration, clips, looks, chunk, seed, pose_mix=0.0, first_look=0, environments=None,
+                 panorama_share=None):
     tasks, paths = [], tuple(str(path) for _, path in clips)
+    environments = str(environments) if environments else None
     for look in range(first_look, looks):
         for clip_index, (name, path) in enumerate(clips):
             with np.load(path) as data:
                 frames = len(data["local"])
             tasks += [(kind, str(calibration), str(path), clip_index, name, start, min(start + chunk, frames),
-                       seed * 1000 + look, pose_mix, paths) for start in range(0, frames, chunk)]
+                       seed * 1000 + look, pose_mix, paths, environments, panorama_share)
+                      for start in range(0, frames, chunk)]
     return tasks
 
 
@@ -311,9 +327,11 @@ def _offsets_path(images_path):
 
 
 def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, seed=0, jobs=2, progress=print,
-                renderer=DEFAULT_RENDERER, pose_mix=0.0, image_format="npy"):
+                renderer=DEFAULT_RENDERER, pose_mix=0.0, image_format="npy", environments=None, panorama_share=None):
     """Render (or reuse) the cache of ``split`` with ``renderer`` (RENDERERS); returns the :class:`RenderCache`.
     ``pose_mix``: the share of chunks whose poses are composed from the split's other clips (mesh only).
+    ``environments``: a folder of photographed panoramas the looks may be set in (mesh only; None:
+    the procedural rooms alone), set in ``panorama_share`` of the looks (None: the renderer's default).
     ``image_format`` (IMAGE_FORMATS): raw pixels, or JPEG at JPEG_QUALITY; a raw cache of the same
     renders is kept (encoded) rather than rendered again."""
     if renderer not in RENDERERS:
@@ -333,6 +351,12 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
               "clips": [name for name, _ in clips]}
     if pose_mix:  # only then: caches made before pose mixing existed stay valid
         record["pose_mix"] = pose_mix
+    if environments:  # likewise
+        if renderer != "mesh":
+            raise ValueError("environments are drawn by the mesh renderer: they need renderer 'mesh'")
+        record["environments_sha256"] = environment_set(str(environments)).digest
+        if panorama_share is not None:
+            record["panorama_share"] = panorama_share
     if image_format == "jpeg":  # likewise
         record.update(image_format="jpeg", jpeg_quality=JPEG_QUALITY)
     record_path = cache_dir / f"{split}_cache.json"
@@ -359,7 +383,7 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
         # A look at a time, each cache made whole before the next look (copying a JPEG cache's
         # bytes costs seconds): a long render that is cut off keeps the looks it finished.
         build_cache(dataset_dir, calibration, cache_dir, split, looks - 1, chunk, seed, jobs, progress, renderer,
-                    pose_mix, image_format)
+                    pose_mix, image_format, environments, panorama_share)
         done, keepable = json.loads(record_path.read_text()), True
     if keepable:
         kept = RenderCache.load(cache_dir, split)
@@ -369,7 +393,8 @@ def build_cache(dataset_dir, calibration, cache_dir, split, looks=1, chunk=25, s
                  + (f", rendering looks {done['looks'] + 1}-{looks}" if done["looks"] < looks else ""))
     cache_dir.mkdir(parents=True, exist_ok=True)
     tasks = _chunk_tasks(renderer, calibration, clips, looks, chunk, seed, pose_mix,
-                         first_look=done["looks"] if kept is not None else 0)
+                         first_look=done["looks"] if kept is not None else 0, environments=environments,
+                         panorama_share=panorama_share)
     new_frames = sum(task[6] - task[5] for task in tasks)
     total = new_frames + (len(kept) if kept is not None else 0)
     # Written beside and renamed when complete, so that a reader of the old cache keeps its file.

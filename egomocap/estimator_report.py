@@ -8,9 +8,15 @@ ONNX model's YAML works as well as ours). Figures (:func:`egomocap.train_estimat
 local MPJPE and PA-MPJPE (mm). A calibration other than the training one shows how the
 estimator carries to another lens: the bodies, motions and scenes are the same, only the camera differs.
 
-Writes ``OUT/ESTIMATOR.json`` (figures per calibration), ``OUT/ESTIMATOR.md`` (the table) and
-``OUT/ESTIMATOR_val.png``: the same val frames in each calibration (a row each), ground-truth
-skeleton in green and the prediction in magenta.
+Writes ``OUT/ESTIMATOR.json`` (figures per calibration, and per environment set), ``OUT/ESTIMATOR.md``
+(the tables), ``OUT/ESTIMATOR_val.png``: the same val frames in each calibration (a row each),
+ground-truth skeleton in green and the prediction in magenta, and ``OUT/ESTIMATOR_sheet.png``: a
+contact sheet of 24 val renders with their predictions per environment set.
+
+Environment sets: the procedural rooms ("rooms", the ``calibrations`` figures), and with
+``--environments DIR`` (default: the shared panoramas where found) the same val frames each set in
+one of DIR's panoramas. A folder of places the network never saw tells how its figures carry to
+real surroundings it was not trained in.
 
 ``--train-cache`` (the ``--cache`` of a ``train-estimator`` run) adds the same figures on a seeded
 sample of that run's own train renders: against val's, the gap between the poses, bodies and
@@ -100,18 +106,73 @@ def train_render_figures(model, train_cache, calibration, frames, flip_test=FLIP
     return {"cache": str(train_cache), "calibration": Path(calibration).name, **figures}
 
 
+def environment_figures(model, dataset, calibrations, environments, cache_dir, jobs=2, progress=print,
+                        flip_test=FLIP_TEST, decoding=DECODING):
+    """The figures of ``model`` on the val split with every frame set in a panorama of the folder
+    ``environments``, per calibration: {"name", "record", "figures": {calibration: figures},
+    "first": (the first calibration's cache, its predicted pixels)}."""
+    from egomocap.estimator_data import environment_set
+
+    environments = Path(environments)
+    name, figures, first = environments.name, {}, None
+    for calibration in calibrations:
+        stem = Path(calibration).stem
+        estimator = estimator_fed_as_is(model, calibration, flip_test, decoding)
+        cache = build_cache(dataset, calibration, Path(cache_dir) / f"{stem}_{name}", "val", looks=1, jobs=jobs,
+                            progress=progress, environments=environments, panorama_share=1.0)
+        everything = np.arange(len(cache))
+        local, uv, confidence = predict(estimator, cache, everything)
+        figures[stem] = validation_figures(local, uv, cache.labels, everything, estimator.crop, confidence)
+        progress(f"{stem} in {name}: " + ", ".join(f"{label} {fmt.format(figures[stem][key])}"
+                                                   for key, label, fmt in TABLE_KEYS[:4]))
+        first = first or (cache, uv)
+    return {"name": name, "record": environment_set(str(environments)).record(), "figures": figures, "first": first}
+
+
+SHEET_COLUMNS, SHEET_ROWS, SHEET_TILE = 8, 3, 192
+
+
+def contact_sheet(rendered, crop):
+    """Val renders with their predictions, ``SHEET_ROWS`` rows of ``SHEET_COLUMNS`` frames per
+    environment set (``rendered``: {set name: (cache, predicted pixels)}), spread evenly over the
+    split; ground truth green, the estimate magenta."""
+    blocks = []
+    for set_name, (cache, uv) in rendered.items():
+        count = SHEET_COLUMNS * SHEET_ROWS
+        indices = np.linspace(0, len(cache) - 1, count).astype(int)
+        tiles = []
+        for index in indices:
+            tile = cv2.resize(np.ascontiguousarray(cache.images[index]), (SHEET_TILE, SHEET_TILE),
+                              interpolation=cv2.INTER_LINEAR)
+            scale = SHEET_TILE / crop.input_size
+            to_tile = lambda p: (crop.fisheye_to_grid(p, crop.input_size) + 0.5) * scale - 0.5  # noqa: E731
+            _skeleton(tile, to_tile(cache.labels["joints_2d"][index]), (40, 220, 40), 2)
+            _skeleton(tile, to_tile(uv[index]), (240, 40, 220), 1)
+            tiles.append(tile)
+        grid = np.concatenate([np.concatenate(tiles[r * SHEET_COLUMNS:(r + 1) * SHEET_COLUMNS], axis=1)
+                               for r in range(SHEET_ROWS)], axis=0)
+        band = np.zeros((30, grid.shape[1], 3), np.uint8)
+        cv2.putText(band, f"{set_name} (green: truth, magenta: estimate)", (8, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+        blocks += [band, grid]
+    return np.concatenate(blocks, axis=0)
+
+
 def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictures=6, progress=print,
                      renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, train_cache=None, train_frames=1440,
-                     decoding=DECODING):
+                     decoding=DECODING, environments=None):
     """Figures and pictures of ``model`` on the val split rendered with each of ``calibrations``
-    (and with ``train_cache``, on ``train_frames`` of those train renders: :func:`train_render_figures`)."""
+    in the procedural rooms, and with ``environments`` (a folder of panoramas) every frame set in
+    one of them (:func:`environment_figures`); with ``train_cache``, on ``train_frames`` of those
+    train renders (:func:`train_render_figures`)."""
 
     train_calibration = train_cache_calibration(train_cache, calibrations) if train_cache is not None else None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     report, rows = {"model": str(model), "split": "val", "renderer": renderer, "flip_test": flip_test,
                     "decoding": decoding,
-                    "calibrations": {}}, []
+                    "calibrations": {}, "environment_sets": {"rooms": {}}}, []
+    rendered = {}
     indices = None
     for calibration in calibrations:
         name = Path(calibration).stem
@@ -123,7 +184,8 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
         everything = np.arange(len(cache))
         local, uv, confidence = predict(estimator, cache, everything)
         figures = validation_figures(local, uv, cache.labels, everything, estimator.crop, confidence)
-        report["calibrations"][name] = figures
+        report["calibrations"][name] = report["environment_sets"]["rooms"][name] = figures
+        rendered["rooms"] = (cache, uv)
         progress(f"{name}: " + ", ".join(f"{label} {fmt.format(figures[key])}" for key, label, fmt in TABLE_KEYS[:4]))
         if indices is None:  # the same frames in every row: spread over the clips, bodies in view
             spread = np.linspace(0, len(cache) - 1, pictures * 4).astype(int)
@@ -133,6 +195,13 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
                                 f"{name}: 2D {figures['error_2d_px']:.0f} px, PCK@5% {figures['pck_5_percent']:.0%}, "
                                 f"MPJPE {figures['mpjpe_mm']:.0f} mm, PA-MPJPE {figures['pa_mpjpe_mm']:.0f} mm "
                                 "(green: truth, magenta: estimate)"))
+    if environments:
+        sets = environment_figures(model, dataset, calibrations, environments, cache_dir, jobs, progress, flip_test,
+                                   decoding)
+        report["environments"] = sets["record"]
+        report["environment_sets"][sets["name"]] = sets["figures"]
+        rendered[sets["name"]] = sets["first"]
+    cv2.imwrite(str(out / "ESTIMATOR_sheet.png"), cv2.cvtColor(contact_sheet(rendered, estimator.crop), cv2.COLOR_RGB2BGR))
     if train_cache is not None:
         report["train_renders"] = train_render_figures(model, train_cache, train_calibration, train_frames, flip_test,
                                                        decoding=decoding)
@@ -154,6 +223,15 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
         cells = [figures["confidence_rank_correlation"][g] for g in groups]
         lines.append(f"| {name} | " + " | ".join(
             " / ".join("–" if v is None else f"{v:+.2f}" for v in (c["error_2d"], c["error_3d"])) for c in cells) + " |")
+    if len(report["environment_sets"]) > 1:
+        lines += ["", "Per environment set: the procedural rooms, and every frame in a panorama of the set "
+                  "(the same bodies, motions and cameras)", "",
+                  "| environments | calibration | " + " | ".join(label for _, label, _ in TABLE_KEYS[:4]) + " |",
+                  "|---" * 6 + "|"]
+        for set_name, per_calibration in report["environment_sets"].items():
+            for name, figures in per_calibration.items():
+                lines.append(f"| {set_name} | {name} | " + " | ".join(fmt.format(figures[key])
+                                                                      for key, _, fmt in TABLE_KEYS[:4]) + " |")
     if train_cache is not None:
         seen = report["train_renders"]
         lines += ["", f"On {seen['frames']} of its own train renders ({seen['cache']}, {seen['calibration']}): "
@@ -163,6 +241,8 @@ def estimator_report(model, dataset, calibrations, out, cache_dir, jobs=2, pictu
 
 
 def add_estimator_report_command(commands):
+    from egomocap.paths import add_environments_option
+
     parser = commands.add_parser("estimator-report",
                                  help="an estimator's validation figures and pictures on renders of the val split")
     parser.add_argument("--data", required=True, help="folder written by `egomocap dataset`")
@@ -181,11 +261,12 @@ def add_estimator_report_command(commands):
     parser.add_argument("--train-cache", help="the --cache of a train-estimator run: also the figures on a sample "
                                               "of its train renders (seen against unseen poses)")
     parser.add_argument("--train-frames", type=int, default=1440, help="train renders sampled (default 1440)")
+    add_environments_option(parser)
     parser.set_defaults(run=_run_estimator_report)
 
 
 def _run_estimator_report(args):
-    from egomocap.paths import EGOWHOLEMOCAP_CALIBRATION, default_calibration
+    from egomocap.paths import EGOWHOLEMOCAP_CALIBRATION, default_calibration, environments_option
 
     calibrations = args.calibration or [default_calibration(), EGOWHOLEMOCAP_CALIBRATION]
     for calibration in calibrations:
@@ -195,5 +276,5 @@ def _run_estimator_report(args):
         raise ValueError("--train-frames must be at least 1")
     estimator_report(args.model, args.data, calibrations, args.out, args.cache, jobs=args.jobs, renderer=args.renderer,
                      flip_test=args.flip_test, train_cache=args.train_cache, train_frames=args.train_frames,
-                     decoding=args.decoding)
+                     decoding=args.decoding, environments=environments_option(args.environments, args.renderer))
     print((Path(args.out) / "ESTIMATOR.md").read_text(), end="")

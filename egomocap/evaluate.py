@@ -152,20 +152,22 @@ class MeshClip:
         return PosedBody(p.vertices[start:stop], p.joints[start:stop], p.world_from_camera[start:stop])
 
 
-def egocentric_trajectory(path, seed=0, slam_noise=SlamNoise(), max_frames=None, renderer=DEFAULT_RENDERER):
+def egocentric_trajectory(path, seed=0, slam_noise=SlamNoise(), max_frames=None, renderer=DEFAULT_RENDERER,
+                          environments=None):
     """One mocap file as the head-mounted camera and its SLAM see it: the first ``max_frames``
     frames (default all), then the seeded SLAM simulation of just those. The offline benchmark
     and `egomocap bag make` both start here, so a live run on a bag sees the eval's inputs.
 
     ``renderer`` (egomocap.estimator_data.RENDERERS): "mesh" (the default) an anny body posed
-    from the mocap (:func:`drawn_as_mesh`); "capsules" draws the mocap's own skeleton."""
+    from the mocap (:func:`drawn_as_mesh`, set in one of ``environments``' panoramas or a room);
+    "capsules" draws the mocap's own skeleton."""
     _check_renderer(renderer)
     clip, local, cam_to_world = egocentric_clip(path)
     frames = slice(0, max_frames)
     local, cam_to_world = local[frames], cam_to_world[frames]
     slam = simulate_slam(cam_to_world, FPS, slam_noise, seed=slam_seed(clip.name, seed))
     trajectory = EgocentricTrajectory(clip.name, clip.subject, local, cam_to_world, clip.joints[frames], slam)
-    return drawn_as_mesh(trajectory, seed, slam_noise) if renderer == "mesh" else trajectory
+    return drawn_as_mesh(trajectory, seed, slam_noise, environments) if renderer == "mesh" else trajectory
 
 
 def _check_renderer(renderer):
@@ -173,10 +175,12 @@ def _check_renderer(renderer):
         raise ValueError(f"renderer must be one of {', '.join(RENDERERS)} (got {renderer!r})")
 
 
-def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise()):
+def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise(), environments=None):
     """The trajectory as an anny body posed from its mocap draws it (one body and look per clip
-    and seed): the truth becomes the drawn body's joints and the camera on its head, and the SLAM
-    is simulated from that camera."""
+    and seed; ``environments``: a folder of panoramas the look may be set in, None for the rooms):
+    the truth becomes the drawn body's joints and the camera on its head, and the SLAM is
+    simulated from that camera."""
+    from egomocap.estimator_data import environment_set
     from ego_msgs_py.transforms import apply_transform, invert_transform
     from egomocap.render.anny_body import AnnyBody, BodyShape, PosedBody
     from egomocap.render.cli import name_seed
@@ -190,7 +194,8 @@ def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise()):
     posed = PosedBody(*(np.concatenate([getattr(c, key) for c in chunks])
                         for key in ("vertices", "joints", "world_from_camera")))
     joints, cam_to_world = posed.joints, posed.world_from_camera
-    look = MeshLook.sample(np.random.default_rng([seed, name_seed(name), 1]), body, cam_to_world[:, :3, 3])
+    look = MeshLook.sample(np.random.default_rng([seed, name_seed(name), 1]), body, cam_to_world[:, :3, 3],
+                           environment_set(str(environments)) if environments else None)
     mesh = MeshClip(body, look, posed)
     slam = simulate_slam(cam_to_world, FPS, slam_noise, seed=slam_seed(name, seed))
     return EgocentricTrajectory(name, trajectory.subject, apply_transform(invert_transform(cam_to_world), joints),
@@ -198,7 +203,8 @@ def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise()):
 
 
 def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, slam_noise=SlamNoise(),
-                 max_frames=None, renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, decoding=DECODING):
+                 max_frames=None, renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, decoding=DECODING,
+                 environments=None):
     """The inputs every method shares for one mocap file, or None if its performer is not in ``split``
     (``flip_test``, ``decoding``: a network estimator's, :class:`~ego_pose_estimator.estimator.PoseEstimator`).
     The oracle's heatmaps are on the heatmap camera's grid, as a network's are whatever ``calibration``."""
@@ -212,7 +218,7 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
     if split != "all" and clip_split != split:
         return None
     if renderer == "mesh":  # only now: posing a body for a clip of another split would be wasted
-        clip = drawn_as_mesh(clip, seed, slam_noise)
+        clip = drawn_as_mesh(clip, seed, slam_noise, environments)
     local, cam_to_world = clip.local, clip.cam_to_world
     if estimator == "oracle":
         camera = heatmap_camera()
@@ -501,11 +507,14 @@ def estimator_error(inputs):
     return {"mpjpe_mm": mpjpe, "squared_error_m2": squared, "persistent_squared_error_m2": persistent}
 
 
-def _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test, decoding):
-    key = (path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test, decoding)
+def _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test, decoding,
+                 environments):
+    key = (path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test, decoding,
+           environments)
     if key not in _INPUTS:
         _INPUTS[key] = prepare_clip(path, calibration, split, estimator, seed, SlamNoise(scale=slam_scale),
-                                    max_frames=max_frames, renderer=renderer, flip_test=flip_test, decoding=decoding)
+                                    max_frames=max_frames, renderer=renderer, flip_test=flip_test, decoding=decoding,
+                                    environments=environments)
     return _INPUTS[key]
 
 
@@ -513,7 +522,7 @@ def _evaluate_clips_job(job):
     """Clips x candidate settings, every method: the worker of :class:`ClipEvaluator` (top level,
     for processes). Returns, per candidate, the list of per-clip results."""
     (paths, calibration, split, estimator, seed, methods, candidates, threads, max_frames, slam_scale, renderer,
-     flip_test, decoding, keep) = job
+     flip_test, decoding, environments, keep) = job
     import torch
     from ego_msgs_py.crop import heatmap_camera
 
@@ -523,7 +532,7 @@ def _evaluate_clips_job(job):
     per_candidate = [[] for _ in candidates]
     for path in paths:
         inputs = _clip_inputs(path, calibration, split, estimator, seed, max_frames, slam_scale, renderer, flip_test,
-                              decoding)
+                              decoding, environments)
         if inputs is None:
             continue
         error = estimator_error(inputs)
@@ -553,8 +562,9 @@ class ClipEvaluator:
     worker, so results do not depend on ``jobs``)."""
 
     def __init__(self, files, calibration, split="all", estimator="oracle", seed=0, jobs=1, max_frames=None,
-                 slam_scale=1.0, renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, decoding=DECODING):
+                 slam_scale=1.0, renderer=DEFAULT_RENDERER, flip_test=FLIP_TEST, decoding=DECODING, environments=None):
         _check_renderer(renderer)
+        self.environments = str(environments) if environments else None
         self.files, self.calibration, self.split = [str(f) for f in files], str(calibration), split
         self.estimator, self.seed, self.jobs, self.max_frames = estimator, seed, max(1, jobs), max_frames
         self.slam_scale, self.renderer, self.flip_test, self.decoding = slam_scale, renderer, flip_test, decoding
@@ -573,7 +583,7 @@ class ClipEvaluator:
         """Per candidate settings: the per-clip results, in file order."""
         jobs = [(group, self.calibration, self.split, self.estimator, self.seed, tuple(methods), list(candidates),
                  self.threads, self.max_frames, self.slam_scale, self.renderer, self.flip_test, self.decoding,
-                 keep_predictions)
+                 self.environments, keep_predictions)
                 for group in self.groups if group]
         outputs = list(self.pool.map(_evaluate_clips_job, jobs) if self.pool else map(_evaluate_clips_job, jobs))
         order = {path: i for i, path in enumerate(self.files)}
@@ -605,7 +615,9 @@ def tuning_objective(table, method="ours"):
 # --------------------------------------------------------------------------------- report
 
 def build_report(results, methods, calibration, estimator, settings, seed, slam_scale=1.0, renderer=DEFAULT_RENDERER,
-                 flip_test=FLIP_TEST, decoding=DECODING):
+                 flip_test=FLIP_TEST, decoding=DECODING, environments=None):
+    from egomocap.estimator_data import environment_set
+
     table = aggregate(results, methods)
     segment_ms = [ms for r in results for ms in r["timings"].get("ours", [])]
     report = {
@@ -617,6 +629,7 @@ def build_report(results, methods, calibration, estimator, settings, seed, slam_
         "flip_test": flip_test,
         "decoding": decoding,
         "renderer": renderer,
+        "environments": environment_set(str(environments)).record() if environments else None,
         "timing": {
             "optimizer_ms_per_segment": float(np.median(segment_ms)) if segment_ms else None,
             "estimator_ms_per_frame": float(np.average([r["estimator_ms_per_frame"] for r in results],
@@ -806,7 +819,7 @@ def tune(evaluator, start=None, sweeps=2, progress=print):
 # --------------------------------------------------------------------------------- commands
 
 def add_eval_commands(commands):
-    from egomocap.paths import default_calibration
+    from egomocap.paths import add_environments_option, default_calibration
 
     for name in ("eval", "tune"):
         helps = {"eval": "the offline benchmark: baselines, ours and ablations -> REPORT.json (+ .md, plots)",
@@ -834,6 +847,7 @@ def add_eval_commands(commands):
         parser.add_argument("--decoding", choices=DECODINGS, default=DECODING,
                             help="each joint's ray: its heatmap's peak (default) or mean (the estimator node's "
                                  "decoding)")
+        add_environments_option(parser)
         if name == "eval":
             parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
             parser.add_argument("--save-predictions", metavar="DIR", help="one <clip>.npz per clip: gt_global + each method")
@@ -851,7 +865,7 @@ def add_eval_commands(commands):
 
 
 def _common(args):
-    from egomocap.paths import default_calibration
+    from egomocap.paths import default_calibration, environments_option
 
     calibration = args.calibration or default_calibration()
     if not Path(calibration).is_file():
@@ -864,6 +878,14 @@ def _common(args):
         raise ValueError("--decoding decodes a network's heatmaps; the oracle estimator has none")
     if args.estimator != "oracle":
         cached_estimator(args.estimator, calibration)  # a bad model file stops here, before any worker starts
+    args.environments = environments_option(args.environments, args.renderer)
+    if args.environments and args.renderer != "mesh":
+        raise ValueError("--environments are drawn by the mesh renderer; pass --environments none with "
+                         "--renderer capsules")
+    if args.environments:
+        from egomocap.estimator_data import environment_set
+
+        environment_set(str(args.environments))  # a bad folder stops here, before any worker starts
     return calibration, select_clips(args.mocap, args.split), args.split
 
 
@@ -885,10 +907,10 @@ def _run_eval(args):
     settings = replace(settings, optimizer=replace(settings.optimizer, scale_mode=args.scale_mode))
     methods = list(dict.fromkeys(args.methods))
     with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames,
-                       args.slam_scale, args.renderer, args.flip_test, args.decoding) as evaluator:
+                       args.slam_scale, args.renderer, args.flip_test, args.decoding, args.environments) as evaluator:
         results = evaluator.run(methods, [settings], keep_predictions=True)[0]
     report = build_report(results, methods, calibration, args.estimator, settings, args.seed, args.slam_scale,
-                          args.renderer, args.flip_test, args.decoding)
+                          args.renderer, args.flip_test, args.decoding, args.environments)
     markdown = write_outputs(report, results, args.out, args.save_predictions)
     print(markdown.read_text(), end="")
 
@@ -897,12 +919,14 @@ def _run_tune(args):
     calibration, files, split = _common(args)
     start = time.perf_counter()
     with ClipEvaluator(files, calibration, split, args.estimator, args.seed, args.jobs, args.max_frames,
-                       renderer=args.renderer, flip_test=args.flip_test, decoding=args.decoding) as evaluator:
+                       renderer=args.renderer, flip_test=args.flip_test, decoding=args.decoding,
+                       environments=args.environments) as evaluator:
         settings, record = tune(evaluator, start=load_settings(args.start), sweeps=args.sweeps)
         clips = sorted({r["name"] for r in evaluator.run(["slam"], [settings])[0]})
     out = {"settings": asdict(settings), "tuned_on": {"split": split, "clips": clips},
            "estimator": args.estimator, "flip_test": args.flip_test, "decoding": args.decoding,
            "renderer": args.renderer, "seed": args.seed, "seconds": round(time.perf_counter() - start, 1),
+           "environments": str(args.environments) if args.environments else None,
            "candidates": record}
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(json.dumps(out["settings"], indent=2))

@@ -62,3 +62,32 @@ def default_calibration(must_exist=True):
         raise ValueError(f"no calibration given and the default {MO2CAP2_CALIBRATION} is missing from this checkout "
                          "(pass --calibration)")
     return MO2CAP2_CALIBRATION
+
+
+def default_environments():
+    """The photographed panoramas of the full set (``environments/``), or None where there is no
+    full set or it lacks them: the renders then use the procedural rooms alone."""
+    folder = full_data(must_exist=False)
+    folder = folder / "environments" if folder else None
+    return folder if folder and folder.is_dir() and any(folder.glob("*.hdr")) else None
+
+
+def environments_option(value, renderer="mesh"):
+    """An ``--environments`` value -> the folder, or None for ``none`` (the procedural rooms);
+    the default (None given) is :func:`default_environments` for the mesh renderer, which draws
+    them, and none for the others."""
+    if value is None:
+        return default_environments() if renderer == "mesh" else None
+    if str(value).lower() == "none":
+        return None
+    return Path(value)
+
+
+ENVIRONMENTS_HELP = ("folder of photographed 360-degree panoramas (.hdr) the renders are set in, beside the "
+                     "procedural rooms; 'none' for the rooms alone (default: the shared data's environments/ "
+                     "where it is found, else none)")
+
+
+def add_environments_option(parser):
+    """The ``--environments`` option, as every rendering command declares it."""
+    parser.add_argument("--environments", metavar="DIR", help=ENVIRONMENTS_HELP)

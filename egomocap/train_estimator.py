@@ -1,7 +1,8 @@
 """`egomocap train-estimator`: train the fisheye pose network on renders of real mocap.
 
 Data: every frame of the train split's sequences (an `egomocap dataset` folder) rendered as the
-256x256 network crop, ``--looks`` times with different bodies and scenes per 1 s chunk
+256x256 network crop, ``--looks`` times with different bodies and scenes per 1 s chunk (a room, or
+with ``--environments`` in 70 % of the chunks a photographed panorama)
 (:mod:`egomocap.estimator_data`, cached once, as JPEG unless ``--train-images npy``); validation
 on the val split's renders (other CMU subjects, one look), every ``--val-every`` steps and at the
 end.
@@ -13,8 +14,13 @@ Augmentation, on each batch in torch (cheap next to the network):
   a roll about the optical axis and a mirror are exact camera motions; a zoom is a lens of another
   focal length (the image radius scales with the angle), so the net meets other calibrations and
   mounts; the 2D labels move with the image, the distances stay;
+- the principal point moved by up to ``--max-shift`` fisheye pixels (a disc), so that a rig
+  like the training camera but centred otherwise works without its calibration;
 - photometric: exposure, per-channel gain (white balance), gamma, grey (mono cameras), box
-  blur and sensor noise.
+  blur, chromatic aberration (20 %: red magnified and blue shrunk by 0.2-0.8 % about the
+  principal point) and sensor noise;
+- occluders (``--occluders``): an ellipse 10-40 % of the crop across covered with a piece of
+  another image of the batch; the joints behind it keep their labels.
 - partial crops (``--partial-crops``, 10 %): a straight cut through the image circle from one
   side blackens 5-30 % of the crop, as a sensor smaller than the circle does; the joints beyond
   it get no heatmap.
@@ -52,12 +58,14 @@ from ego_msgs_py.skeleton import JOINT_NAMES, MIRROR
 from ego_pose_estimator.estimator import PoseEstimator
 from ego_pose_estimator.network import (NORM_MEAN, NORM_STD, RAY_WEIGHT_POWER, EgoPoseNet, cell_rays, check_config,
                                         deepened, load_model, parameter_count, save_model)
-from egomocap.estimator_data import DEFAULT_RENDERER, IMAGE_FORMATS, RENDERERS, build_cache, file_digest
+from ego_pose_estimator.efficientnet_lite import imagenet_weights_path, load_imagenet_weights
+from egomocap.estimator_data import DEFAULT_RENDERER, IMAGE_FORMATS, RENDERERS, build_cache, environment_set, file_digest
 from egomocap.metrics import align
 from egomocap.render.renderer import HEATMAP_SIGMA_CELLS
 from egomocap.train_prior import git_commit
 
 PCK_FRACTION = 0.05  # of the crop side (1024 fisheye pixels): 51.2 px
+CHROMATIC_ABERRATION = 0.2  # share of the images with colour fringes
 
 
 # --------------------------------------------------------------------------------- augmentation
@@ -66,9 +74,9 @@ class Augmenter:
     """Random batch augmentation for one calibration's renders (see the module docstring)."""
 
     def __init__(self, camera, max_roll_deg=12.0, max_zoom=0.08, crop=MO2CAP2_CROP, noise_seed=0,
-                 partial_crops=0.1):
+                 partial_crops=0.1, max_shift_px=0.0, occluders=0.0):
         self.camera, self.crop = camera, crop
-        self.partial_crops = partial_crops
+        self.partial_crops, self.max_shift, self.occluders = partial_crops, max_shift_px, occluders
         self.max_roll, self.max_zoom = math.radians(max_roll_deg), max_zoom
         self.centre = np.array([camera.cx, camera.cy])
         self.size = crop.input_size
@@ -77,7 +85,8 @@ class Augmenter:
         self.noise = np.random.default_rng(noise_seed).standard_normal((16, self.size, self.size, 3), np.float32)
 
     def geometry(self, rng, count):
-        """Per-sample 2x2 maps A (fisheye pixels about the principal point: p' = c + A (p - c)) and mirror flags."""
+        """Per-sample 2x2 maps A (fisheye pixels about the principal point: p' = c + A (p - c) + t)
+        and mirror flags; the shifts t are :meth:`shifts`."""
         roll = rng.uniform(-self.max_roll, self.max_roll, count)
         zoom = np.exp(rng.uniform(-math.log1p(self.max_zoom), math.log1p(self.max_zoom), count))
         mirror = rng.random(count) < 0.5
@@ -87,6 +96,14 @@ class Augmenter:
         maps = zoom[:, None, None] * rotation * np.stack([flip, np.ones(count)], -1)[:, None, :]
         return maps, mirror
 
+    def shifts(self, rng, count):
+        """Per-sample moves t (B, 2) of the principal point, fisheye pixels, uniform in a disc of
+        ``max_shift_px``: a rig like the training camera but not centred alike, used uncalibrated."""
+        if not self.max_shift:
+            return np.zeros((count, 2))
+        angle, radius = rng.uniform(0.0, 2.0 * np.pi, count), self.max_shift * np.sqrt(rng.random(count))
+        return np.stack([np.cos(angle), np.sin(angle)], -1) * radius[:, None]
+
     def __call__(self, images, joints_2d, distances, in_circle, rng):
         """uint8 (B, 256, 256, 3) + labels -> normalised inputs (B, 3, 256, 256, channels-last),
         target heatmaps (B, 15, 64, 64), distances (B, 15) and rays (B, 15, 3), all float32 torch
@@ -95,16 +112,20 @@ class Augmenter:
         zero where it gets no heatmap."""
         count = len(images)
         maps, mirror = self.geometry(rng, count)
+        shift = self.shifts(rng, count)
+        scale = self.crop.crop_size / self.size  # fisheye pixels per input pixel
         # Per image in uint8 with OpenCV: ~10x cheaper than float grid_sample and pow on the batch.
         exposure = np.exp(rng.uniform(math.log(0.6), math.log(1.5), count))
         balance = rng.uniform(0.85, 1.15, (count, 3))
         gamma = rng.uniform(0.75, 1.35, count)
         grey = rng.random(count) < 0.15
         blur = rng.random(count) < 0.2
+        aberration = np.where(rng.random(count) < CHROMATIC_ABERRATION, rng.uniform(0.002, 0.008, count), 0.0)
         levels = np.arange(256.0) / 255.0
         out = np.empty((count, self.size, self.size, 3), np.uint8)
         for i in range(count):
-            warp = np.concatenate([maps[i], (self.centre_grid - maps[i] @ self.centre_grid)[:, None]], 1)
+            move = self.centre_grid + shift[i] / scale - maps[i] @ self.centre_grid
+            warp = np.concatenate([maps[i], move[:, None]], 1)
             image = cv2.warpAffine(images[i], warp, (self.size, self.size), flags=cv2.INTER_LINEAR,
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             table = np.clip(levels[:, None] * exposure[i] * balance[i], 0.0, 1.0) ** gamma[i]
@@ -113,8 +134,11 @@ class Augmenter:
                 image = cv2.cvtColor(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
             if blur[i]:
                 image = cv2.blur(image, (3, 3))
+            if aberration[i]:
+                image = chromatic_aberration(image, self.centre_grid + shift[i] / scale, aberration[i])
             out[i] = image
-        uv = self.centre + np.einsum("bij,bkj->bki", maps, joints_2d - self.centre)
+        uv = self.centre + shift[:, None, :] + np.einsum("bij,bkj->bki", maps, joints_2d - self.centre)
+        self.occlude(out, rng)
         cut_away = self.partial_crop(out, uv, rng)
         # Noise and normalisation per image in numpy: one cache-friendly thread beats torch's
         # threaded passes over the whole batch here.
@@ -128,7 +152,9 @@ class Augmenter:
             pixels[i] = image
         x = torch.from_numpy(pixels).permute(0, 3, 1, 2)  # NHWC memory: a channels-last (B, 3, S, S) view
 
-        valid = in_circle & (np.linalg.norm(uv - self.centre, axis=-1) <= self.camera.image_circle_radius)
+        zoom = np.sqrt(np.abs(np.linalg.det(maps)))
+        valid = in_circle & (np.linalg.norm(uv - self.centre - shift[:, None, :], axis=-1)
+                             <= self.camera.image_circle_radius * zoom[:, None])
         valid &= ~cut_away
         distances = np.array(distances, dtype=np.float32)
         swap = list(MIRROR)
@@ -138,6 +164,21 @@ class Augmenter:
         rays[valid] = self.camera.rays(uv[valid])
         return x, torch.from_numpy(self.crop.gaussian_heatmaps(uv, HEATMAP_SIGMA_CELLS, valid)), \
             torch.from_numpy(distances), torch.from_numpy(rays)
+
+    def occlude(self, images, rng):
+        """Cover, in an ``occluders`` share of the images (in place), an ellipse 10-40 % of the
+        crop across with a piece of another image of the batch: something between the lens and
+        the body (a hand-held thing, a table's edge, a passer-by). The labels stay: the joints
+        behind it are where they were, to be inferred."""
+        size = self.size
+        for i in np.flatnonzero(rng.random(len(images)) < self.occluders):
+            mask = np.zeros((size, size), np.uint8)
+            centre = tuple(int(v) for v in rng.uniform(0.15 * size, 0.85 * size, 2))
+            axes = tuple(int(v) for v in rng.uniform(0.05 * size, 0.2 * size, 2))
+            cv2.ellipse(mask, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+            donor = images[int(rng.integers(len(images)))]
+            piece = np.roll(donor, tuple(int(v) for v in rng.integers(0, size, 2)), axis=(0, 1))
+            images[i][mask > 0] = piece[mask > 0]
 
     def partial_crop(self, images, uv, rng):
         """Blacken, in a ``partial_crops`` share of the images (in place), everything beyond a
@@ -159,6 +200,19 @@ class Augmenter:
                 cut_away[i] = grid[i, :, axis] >= edge - 0.5
                 (images[i, :, edge:] if axis == 0 else images[i, edge:]).fill(0)
         return cut_away
+
+
+def chromatic_aberration(image, centre, strength):
+    """``image`` (S, S, 3) RGB uint8 with its red channel magnified by 1 + ``strength`` about
+    ``centre`` (x, y) and its blue one shrunk by as much: the colour fringes of a simple lens,
+    growing toward the rim."""
+    out = image.copy()
+    size = image.shape[1], image.shape[0]
+    for channel, scale in ((0, 1.0 + strength), (2, 1.0 - strength)):
+        warp = np.array([[scale, 0.0, (1.0 - scale) * centre[0]], [0.0, scale, (1.0 - scale) * centre[1]]])
+        out[..., channel] = cv2.warpAffine(np.ascontiguousarray(image[..., channel]), warp, size,
+                                           flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return out
 
 
 # --------------------------------------------------------------------------------- joint loss
@@ -312,7 +366,8 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
                     warmup=300, distance_weight=20.0, looks=2, max_roll_deg=12.0, max_zoom=0.08, val_every=1000,
                     val_stride=2, checkpoint_every=500, seed=0, threads=2, jobs=2, resume=False, config=None,
                     renderer=DEFAULT_RENDERER, precision="auto", partial_crops=0.1, checkpoint=None, pose_mix=0.0,
-                    init_from=None, train_images="jpeg", joint_weight=0.0, log=print):
+                    init_from=None, train_images="jpeg", joint_weight=0.0, environments=None, max_shift_px=0.0,
+                    occluders=0.0, log=print):
     """Train and save the estimator; returns its metadata (also written as ``out/estimator.json``).
     ``checkpoint``: the resumable state's file (default ``cache_dir/estimator_checkpoint.pt``).
     ``pose_mix``: share of the train chunks rendered with composed poses (:mod:`egomocap.render.pose_mix`).
@@ -321,7 +376,11 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
     counts in the total).
     ``joint_weight``: weight of :func:`joint_position_loss` (m) in the loss (0: not computed).
     ``train_images``: how the train renders are stored (:data:`~egomocap.estimator_data.IMAGE_FORMATS`;
-    JPEG so that many looks fit; the val renders stay raw, as the estimator report's)."""
+    JPEG so that many looks fit; the val renders stay raw, as the estimator report's).
+    ``environments``: a folder of photographed panoramas for the looks (None: procedural rooms only).
+    ``max_shift_px``: the principal point moved by up to this many fisheye pixels in augmentation.
+    A network of the ``efficientnet_lite0`` backbone not started from ``init_from`` starts from
+    the ImageNet weights (:func:`~ego_pose_estimator.efficientnet_lite.load_imagenet_weights`)."""
     bfloat16 = _use_bfloat16(precision)
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
@@ -338,19 +397,25 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
                 raise ValueError(f"--config against the network of {init_from}: {err}") from None
         config = start.config
     train = build_cache(dataset, calibration, cache_dir, "train", looks=looks, seed=seed, jobs=jobs, progress=log,
-                        renderer=renderer, pose_mix=pose_mix, image_format=train_images)
+                        renderer=renderer, pose_mix=pose_mix, image_format=train_images, environments=environments)
     if batch > len(train):
         raise ValueError(f"batch {batch} is larger than the {len(train)} train renders of {dataset}: "
                          f"pass a smaller --batch")
     val = build_cache(dataset, calibration, cache_dir, "val", looks=1, seed=seed, jobs=jobs, progress=log,
-                      renderer=renderer)
+                      renderer=renderer, environments=environments)
     val_indices = np.arange(0, len(val), val_stride)
-    augment = Augmenter(camera, max_roll_deg, max_zoom, noise_seed=seed, partial_crops=partial_crops)
+    augment = Augmenter(camera, max_roll_deg, max_zoom, noise_seed=seed, partial_crops=partial_crops,
+                        max_shift_px=max_shift_px, occluders=occluders)
     grid_rays = torch.from_numpy(cell_rays(camera, MO2CAP2_CROP, MO2CAP2_CROP.heatmap_size).astype(np.float32))
 
     model = EgoPoseNet(config)
+    pretrained = None
     if start is not None:
         model.load_state_dict(start.state_dict())
+    elif hasattr(model, "backbone"):
+        weights = imagenet_weights_path()
+        load_imagenet_weights(model.backbone, weights)
+        pretrained = {"file": Path(weights).name, "sha256": file_digest(weights)}
     model = model.to(memory_format=torch.channels_last)
     decay = [p for n, p in model.named_parameters() if p.ndim > 1]
     no_decay = [p for n, p in model.named_parameters() if p.ndim <= 1]
@@ -367,6 +432,14 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
         run["pose_mix"] = pose_mix
     if joint_weight:
         run["joint_weight"] = joint_weight
+    if environments:
+        run["environments"] = environment_set(str(environments)).digest
+    if max_shift_px:
+        run["max_shift_px"] = max_shift_px
+    if max_zoom != 0.08:
+        run["max_zoom"] = max_zoom
+    if occluders:
+        run["occluders"] = occluders
     init_record = None
     if initial is not None:
         earlier = initial.metadata.get("training", {})
@@ -461,13 +534,16 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
             "train_clips": train.clips, "val_clips": val.clips,
             "train_renders": len(train), "val_frames": len(val_indices), "looks": looks, "renderer": renderer,
             "train_images": train_images,
+            "environments": environment_set(str(environments)).record() if environments else None,
             "calibration": Path(calibration).name, "calibration_sha256": file_digest(calibration),
             "calibration_text": Path(calibration).read_text(),  # the estimator maps other cameras into it
             "mocap_sources": sorted({c["source"] for c in dataset_manifest["clips"] if c["split"] in ("train", "val")}),
         },
         "training": {"steps": steps, "batch": batch, "lr": lr, "weight_decay": weight_decay, "warmup": warmup,
                      "distance_weight": distance_weight, "joint_weight": joint_weight,
-                     "max_roll_deg": max_roll_deg, "max_zoom": max_zoom,
+                     "max_roll_deg": max_roll_deg, "max_zoom": max_zoom, "max_shift_px": max_shift_px,
+                     "occluders": occluders,
+                     "pretrained": pretrained,
                      "seed": seed, "threads": threads, "partial_crops": partial_crops, "pose_mix": pose_mix,
                      "init_from": init_record,
                      "precision": "bfloat16 autocast, fp32 weights" if bfloat16 else "float32",
@@ -487,6 +563,8 @@ def train_estimator(dataset, calibration, out, cache_dir, steps=10000, batch=32,
 
 
 def add_train_estimator_command(commands):
+    from egomocap.paths import add_environments_option
+
     parser = commands.add_parser("train-estimator", help="train the fisheye pose network on renders of a dataset")
     parser.add_argument("--data", required=True, help="folder written by `egomocap dataset`")
     parser.add_argument("--calibration", help="calibration of the rendered camera, any form of docs/cameras.md (default: the Mo2Cap2 rig)")
@@ -514,6 +592,15 @@ def add_train_estimator_command(commands):
     parser.add_argument("--partial-crops", type=float, default=0.1,
                         help="share of the training images cut by a straight edge through the circle (default 0.1)")
     parser.add_argument("--checkpoint", help="the resumable state's file (default: in --cache)")
+    add_environments_option(parser)
+    parser.add_argument("--max-zoom", type=float, default=0.08,
+                        help="zoom the images by up to this share in augmentation, a lens of another focal length "
+                        "(default 0.08)")
+    parser.add_argument("--occluders", type=float, default=0.0,
+                        help="share of the training images with a piece of another laid over part of it (default 0)")
+    parser.add_argument("--max-shift", type=float, default=0.0, dest="max_shift_px",
+                        help="move the principal point by up to this many fisheye pixels in augmentation, for "
+                        "rigs like the training camera used without their calibration (default 0)")
     parser.add_argument("--pose-mix", type=float, default=0.0,
                         help="share of the training chunks whose poses are composed from limbs of other clips "
                              "with the head turned (mesh renderer; default 0)")
@@ -527,7 +614,7 @@ def add_train_estimator_command(commands):
 
 
 def _run_train_estimator(args):
-    from egomocap.paths import default_calibration
+    from egomocap.paths import default_calibration, environments_option
 
     config = None
     if args.config:
@@ -540,12 +627,15 @@ def _run_train_estimator(args):
     for name in ("steps", "batch", "looks", "val_every", "threads", "jobs"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
-    if not 0.0 <= args.partial_crops <= 1.0:
-        raise ValueError("--partial-crops must be between 0 and 1")
+    for name in ("partial_crops", "occluders"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            raise ValueError(f"--{name.replace('_', '-')} must be between 0 and 1")
     if not 0.0 <= args.pose_mix <= 1.0:
         raise ValueError("--pose-mix must be between 0 and 1")
     if args.joint_weight < 0.0:
         raise ValueError("--joint-weight must not be negative")
+    if not 0.0 <= args.max_zoom < 1.0 or args.max_shift_px < 0.0:
+        raise ValueError("--max-zoom must be in [0, 1) and --max-shift not negative")
     calibration = args.calibration or default_calibration()
     metadata = train_estimator(args.data, calibration, args.out, args.cache, steps=args.steps, batch=args.batch,
                                lr=args.lr, distance_weight=args.distance_weight, looks=args.looks,
@@ -553,7 +643,8 @@ def _run_train_estimator(args):
                                resume=args.resume, config=config, renderer=args.renderer,
                                precision=args.precision, partial_crops=args.partial_crops, checkpoint=args.checkpoint,
                                pose_mix=args.pose_mix, init_from=args.init_from, train_images=args.train_images,
-                               joint_weight=args.joint_weight)
+                               joint_weight=args.joint_weight, environments=environments_option(args.environments, args.renderer),
+                               max_shift_px=args.max_shift_px, max_zoom=args.max_zoom, occluders=args.occluders)
     v = metadata["validation"]
     print(json.dumps({"out": str(Path(args.out) / "estimator.pt"), "file_bytes": metadata["file_bytes"],
                       "seconds": metadata["training"]["seconds"], "error_2d_px": round(v["error_2d_px"], 2),

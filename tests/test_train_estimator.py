@@ -32,16 +32,18 @@ def _dot_image(uv, radius=3):
     return image
 
 
-@pytest.mark.parametrize("roll_deg, zoom, mirror", [(0.0, 1.0, False), (10.0, 1.06, False), (-8.0, 0.93, True)])
-def test_augmented_labels_follow_the_image(camera, roll_deg, zoom, mirror):
+@pytest.mark.parametrize("roll_deg, zoom, mirror, shift", [(0.0, 1.0, False, (0, 0)), (10.0, 1.06, False, (0, 0)),
+                                                           (-8.0, 0.93, True, (0, 0)), (5.0, 1.1, True, (-35, 30))])
+def test_augmented_labels_follow_the_image(camera, roll_deg, zoom, mirror, shift):
     rng = np.random.default_rng(0)
     joints = camera.project(np.array([[0.25, 0.35, 0.3]] * 15) + rng.normal(0, 0.1, (15, 3)) * [1, 1, 0])
     hand = JOINT_INDEX["R_wrist"]
-    augment = Augmenter(camera, partial_crops=0.0)
+    augment = Augmenter(camera, partial_crops=0.0, max_shift_px=50.0)
     angle = np.radians(roll_deg)
     rotation = zoom * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
     maps = rotation @ np.diag([-1.0 if mirror else 1.0, 1.0])
     augment.geometry = lambda rng, count: (np.repeat(maps[None], count, 0), np.full(count, mirror))
+    augment.shifts = lambda rng, count: np.repeat(np.array([shift], float), count, 0)
     x, heatmaps, distances, rays = augment(_dot_image(joints[hand])[None], joints[None], np.arange(15.0)[None],
                                            np.ones((1, 15), bool), rng)
     image = x[0].mean(0).numpy()
@@ -54,6 +56,38 @@ def test_augmented_labels_follow_the_image(camera, roll_deg, zoom, mirror):
     # The target ray is the calibration's ray through the joint's pixel in the augmented image.
     assert np.degrees(np.arccos(np.clip(rays[0, label].numpy() @ camera.rays(dot), -1, 1))) < 0.5
     assert x.is_contiguous(memory_format=torch.channels_last) and x.shape == (1, 3, 256, 256)
+
+
+def test_principal_point_shifts_stay_within_their_disc(camera):
+    shifts = Augmenter(camera, max_shift_px=50.0).shifts(np.random.default_rng(0), 2000)
+    radius = np.linalg.norm(shifts, axis=1)
+    assert radius.max() <= 50.0 and radius.max() > 48.0 and np.abs(shifts.mean(0)).max() < 3.0
+    assert not Augmenter(camera).shifts(np.random.default_rng(0), 4).any()
+
+
+def test_chromatic_aberration_fringes_grow_toward_the_rim():
+    from egomocap.train_estimator import chromatic_aberration
+
+    image = np.zeros((256, 256, 3), np.uint8)
+    image[:, 27:30] = image[:, 227:230] = 255  # white lines 100 px either side of the centre
+    fringed = chromatic_aberration(image, (128.0, 128.0), 0.01).astype(float)
+    columns = np.arange(256.0)
+    for side in (slice(0, 128), slice(128, 256)):
+        red, blue = (np.average(columns[side], weights=fringed[128, side, c]) for c in (0, 2))
+        offset = np.average(columns[side], weights=fringed[128, side, 1]) - 128.0
+        # Red pushed out by 1 %, blue pulled in by as much: 1 px each at 100 px from the centre.
+        assert red - 128.0 == pytest.approx(offset * 1.01, abs=0.1)
+        assert blue - 128.0 == pytest.approx(offset * 0.99, abs=0.1)
+    assert (fringed[..., 1] == image[..., 1]).all()
+
+
+def test_occluders_cover_part_of_some_images_and_keep_the_labels(camera):
+    augment = Augmenter(camera, partial_crops=0.0, occluders=1.0)
+    images = np.random.default_rng(0).integers(0, 256, (4, 256, 256, 3), dtype=np.uint8)
+    before = images.copy()
+    augment.occlude(images, np.random.default_rng(1))
+    changed = (images != before).any(-1).mean((1, 2))
+    assert (changed > 0.005).all() and changed.max() < 0.5  # an ellipse 10-40 % across on each
 
 
 def test_a_partial_crop_blackens_one_side_and_drops_the_heatmaps_beyond_it(camera):
@@ -234,6 +268,24 @@ def test_short_training_run_writes_a_loadable_model_and_resumes(tiny_dataset, tm
     mean_report = json.loads((mean / "ESTIMATOR.json").read_text())
     assert mean_report["decoding"] == "mean" and "decoding mean rays" in (mean / "ESTIMATOR.md").read_text()
     assert mean_report["calibrations"]["mo2cap2_rig_fisheye"]["mpjpe_mm"] != figures["mo2cap2_rig_fisheye"]["mpjpe_mm"]
+
+
+def test_the_report_gives_figures_per_environment_set_and_a_contact_sheet(tiny_dataset, tmp_path, capsys):
+    from panoramas import synthetic_environments
+
+    folder = synthetic_environments(tmp_path / "places")
+    report = tmp_path / "report"
+    assert main(["estimator-report", "--data", str(tiny_dataset), "--out", str(report), "--cache",
+                 str(tmp_path / "cache"), "--jobs", "1", "--calibration", str(CALIBRATIONS["mo2cap2"]),
+                 "--environments", str(folder)]) == 0
+    figures = json.loads((report / "ESTIMATOR.json").read_text())
+    sets = figures["environment_sets"]
+    assert list(sets) == ["rooms", "places"] and figures["environments"]["panoramas"] == 2
+    assert sets["rooms"]["mo2cap2_rig_fisheye"] == figures["calibrations"]["mo2cap2_rig_fisheye"]
+    assert sets["places"]["mo2cap2_rig_fisheye"]["mpjpe_mm"] != sets["rooms"]["mo2cap2_rig_fisheye"]["mpjpe_mm"]
+    assert "| places | mo2cap2_rig_fisheye |" in (report / "ESTIMATOR.md").read_text()
+    sheet = cv2.imread(str(report / "ESTIMATOR_sheet.png"))
+    assert sheet.shape == (2 * (30 + 3 * 192), 8 * 192, 3)
 
 
 def test_the_same_dataset_made_elsewhere_resumes_the_same_run(tiny_dataset, tmp_path):

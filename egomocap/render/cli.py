@@ -42,6 +42,8 @@ def _positive_int(text):
 
 def add_render_command(subparsers):
     """Add the ``render`` subcommand to an argparse subparsers object (its ``run`` is set)."""
+    from egomocap.paths import add_environments_option
+
     parser = subparsers.add_parser(
         "render", help="fisheye images + ground-truth heatmaps from egocentric sequences")
     parser.add_argument("--sequences", nargs="+", required=True, metavar="DIR_OR_NPZ",
@@ -57,6 +59,10 @@ def add_render_command(subparsers):
     parser.add_argument("--contact-sheet", metavar="PNG",
                         help="also write a picture of a few frames per sequence with their 2D joints")
     parser.add_argument("--heatmap-sheet", metavar="PNG", help="also write the first frame's heatmaps overlaid")
+    parser.add_argument("--renderer", choices=("capsules", "mesh"), default="capsules",
+                        help="capsule bodies on the mocap's skeleton (default), or an anny mesh posed from it (the "
+                             "estimator's training renders), whose joints are then the labels")
+    add_environments_option(parser)
     parser.set_defaults(run=run_render)
     return parser
 
@@ -137,23 +143,58 @@ def frame_rng(seed, name, frame):
     return np.random.default_rng([seed, name_seed(name), int(frame)])
 
 
-def render_sequence(renderer, sequence, out_dir, name, size=256, every=1, max_frames=None, seed=0, keep=0):
+def _capsule_frames(renderer, sequence, name, indices, size, seed):
+    shape, appearance = sequence_look(seed, name, sequence["cam_to_world"])
+    for index in indices:
+        yield renderer.render(sequence["local"][index], sequence["camera_from_head"], sequence["cam_to_world"][index],
+                              frame_rng(seed, name, index), size, appearance=appearance, shape=shape)
+
+
+MESH_CHUNK = 50  # frames posed at once: the posed meshes of a chunk take 8 MB
+
+
+def _mesh_frames(renderer, sequence, name, indices, size, seed, environments=None):
+    """The sequence as one anny body posed from its joints in one look (a room, or a panorama of
+    ``environments``, an EnvironmentSet), the camera on the body's head."""
+    from ego_msgs_py.transforms import apply_transform, invert_transform
+
+    from .anny_body import AnnyBody, BodyShape as AnnyShape
+    from .looks import MeshLook
+
+    rng = np.random.default_rng([seed, name_seed(name)])
+    body = AnnyBody(AnnyShape.sample(rng))
+    cam_to_world = sequence["cam_to_world"]
+    look = MeshLook.sample(rng, body, cam_to_world[indices, :3, 3], environments)
+    world_from_head = cam_to_world @ invert_transform(sequence["camera_from_head"])
+    world = apply_transform(cam_to_world, sequence["local"])
+    for start in range(0, len(indices), MESH_CHUNK):
+        chunk = indices[start:start + MESH_CHUNK]
+        posed = body.pose(world[chunk], world_from_head[chunk])
+        for offset, index in enumerate(chunk):
+            yield renderer.render(body, posed.vertices[offset], posed.joints[offset], posed.world_from_camera[offset],
+                                  look, frame_rng(seed, name, index), size)
+
+
+def render_sequence(renderer, sequence, out_dir, name, size=256, every=1, max_frames=None, seed=0, keep=0,
+                    environments=None):
     """Render frames 0, every, 2*every, ... (at most ``max_frames``) of a loaded sequence into
-    ``out_dir`` (PNGs + labels.npz); returns the number of frames written and ``keep`` of the
-    rendered frames, evenly spaced (for pictures)."""
+    ``out_dir`` (PNGs + labels.npz) with ``renderer`` (a FisheyeRenderer's capsules or a
+    MeshRenderer's anny body, in a panorama of ``environments`` or a room); returns the number of
+    frames written and ``keep`` of the rendered frames, evenly spaced (for pictures)."""
+    from .mesh_renderer import MeshRenderer
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    shape, appearance = sequence_look(seed, name, sequence["cam_to_world"])
     indices = np.arange(0, len(sequence["local"]), every)[:max_frames]
+    rendered = (_mesh_frames(renderer, sequence, name, indices, size, seed, environments)
+                if isinstance(renderer, MeshRenderer) else _capsule_frames(renderer, sequence, name, indices, size, seed))
     labels = {"joints_2d": [], "visible": [], "heatmaps": [], "distances": []}
     files = []
     kept = set(np.linspace(0, len(indices) - 1, keep).round().astype(int).tolist()) if keep else set()
     frames = []
     for position, index in enumerate(indices):
         try:
-            frame = renderer.render(sequence["local"][index], sequence["camera_from_head"],
-                                    sequence["cam_to_world"][index], frame_rng(seed, name, index), size,
-                                    appearance=appearance, shape=shape)
+            frame = next(rendered)
         except ValueError as err:
             raise ValueError(f"{name}: frame {int(index)}: {err}") from None
         file = f"{int(index):06d}.png"
@@ -173,8 +214,20 @@ def render_sequence(renderer, sequence, out_dir, name, size=256, every=1, max_fr
 
 
 def run_render(args):
+    from egomocap.estimator_data import environment_set
+    from egomocap.paths import environments_option
+
     files = sequence_files(args.sequences)
-    renderer = FisheyeRenderer.from_file(args.calibration)
+    environments = environments_option(args.environments, args.renderer)
+    if environments and args.renderer != "mesh":
+        raise ValueError("--environments are drawn by the mesh renderer: pass --renderer mesh")
+    if args.renderer == "mesh":
+        from .mesh_renderer import MeshRenderer
+
+        renderer = MeshRenderer.from_file(args.calibration)
+    else:
+        renderer = FisheyeRenderer.from_file(args.calibration)
+    environments = environment_set(str(environments)) if environments else None
     sequences = [(file, load_sequence(file)) for file in files]  # check every input before rendering
     size = "full" if args.size == "full" else int(args.size)
     out = Path(args.out)
@@ -182,7 +235,8 @@ def run_render(args):
     for file, sequence in sequences:
         start = time.perf_counter()
         count, frames = render_sequence(renderer, sequence, out / file.stem, file.stem, size, args.every,
-                                        args.max_frames, args.seed, keep=3 if args.contact_sheet else 1)
+                                        args.max_frames, args.seed, keep=3 if args.contact_sheet else 1,
+                                        environments=environments)
         elapsed = time.perf_counter() - start
         print(f"{file.stem}: {count} frames -> {out / file.stem} ({count / elapsed:.1f} frames/s)")
         pictures += frames

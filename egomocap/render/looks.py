@@ -15,9 +15,11 @@ a second colour for the sleeves (two-tone) now and then; hair on the scalp unles
 import dataclasses
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from .body import PART_BACKGROUND
+from .environment import PanoramaSetting
 from .raster import ray_boxes
 from .scene import TEXTURE_KINDS, Appearance, Texture, _random_colour, _skin_colour, _trousers_colour, _variant
 
@@ -27,6 +29,9 @@ VERTEX_SPACING_M = 0.012  # the footprint patterns are filtered with
 SLEEVES = (("long", 0.45), ("short", 0.40), ("none", 0.15))
 LEGWEAR = (("trousers", 0.6), ("shorts", 0.2), ("skirt", 0.2))
 TWO_TONE, BALD, GLOVES, HELD_OBJECT, MOTION_BLUR = 0.3, 0.1, 0.05, 0.15, 0.4
+# With photographed environments: the share of looks set in one (the rest in the procedural
+# rooms), and the chance that a shirt or legwear is a photographic texture.
+PANORAMA_SHARE, PHOTO_CLOTHING = 0.7, 0.4
 
 # Held objects: half sizes (metres) of a phone, a book, a bottle, a box.
 OBJECT_HALF_SIZES = ((0.035, 0.075, 0.005), (0.11, 0.15, 0.015), (0.035, 0.035, 0.12), (0.10, 0.08, 0.06))
@@ -142,6 +147,7 @@ class MeshLook:
     furniture: Furniture
     albedo: np.ndarray          # (V, 3) linear RGB per body vertex
     held: object                # HeldObject or None
+    environment: object = None  # environment.PanoramaSetting: photographed surroundings, else the room
 
     @property
     def lighting(self):
@@ -152,9 +158,12 @@ class MeshLook:
         return self.appearance.effects
 
     @classmethod
-    def sample(cls, rng, body, camera_positions):
+    def sample(cls, rng, body, camera_positions, environments=None, panorama_share=PANORAMA_SHARE):
         """A random look for ``body`` (:class:`.anny_body.AnnyBody`) over a chunk whose camera
-        visits ``camera_positions`` (N, 3) world."""
+        visits ``camera_positions`` (N, 3) world. ``environments``
+        (:class:`.environment.EnvironmentSet`): in a ``panorama_share`` of the looks the body
+        stands in one of its panoramas instead of a room, and some clothes take photographic
+        texture from them (:class:`PhotoTexture`). Without, the draws are those of before."""
         appearance = Appearance.sample(rng, camera_positions)
         if rng.uniform() < MOTION_BLUR:
             appearance = dataclasses.replace(appearance, effects=dataclasses.replace(
@@ -162,7 +171,11 @@ class MeshLook:
                 motion_blur_angle=float(rng.uniform(0.0, np.pi))))
         furniture = Furniture.sample(rng, appearance.room, camera_positions)
         held = HeldObject.sample(rng) if rng.uniform() < HELD_OBJECT else None
-        return cls(appearance, furniture, outfit_albedo(rng, body), held)
+        albedo = outfit_albedo(rng, body, environments)
+        setting = None
+        if environments is not None and rng.uniform() < panorama_share:
+            setting = PanoramaSetting.sample(rng, environments)
+        return cls(appearance, furniture, albedo, held, setting)
 
     def mesh(self, body, vertices, joints):
         """The triangles to draw: (vertices (N, 3), faces (F, 3) int32, face part ids (F,) uint8,
@@ -177,8 +190,9 @@ class MeshLook:
                 np.concatenate([self.albedo, np.tile(self.held.colour, (len(corners), 1))]))
 
 
-def outfit_albedo(rng, body):
-    """Per-vertex linear RGB albedo (V, 3) of one outfit on ``body``."""
+def outfit_albedo(rng, body, environments=None):
+    """Per-vertex linear RGB albedo (V, 3) of one outfit on ``body``; with ``environments``, the
+    shirt and the legwear are each a :class:`PhotoTexture` of them now and then."""
     names = body.bone_names[body.vertex_bone]
     along = body.along_bone
     rest = body.rest_vertices.astype(np.float64)
@@ -232,6 +246,12 @@ def outfit_albedo(rng, body):
     if rng.uniform() < GLOVES:
         region[np.char.find(names.astype(str), "Hand") >= 0] = "shoes"
 
+    if environments is not None:
+        if rng.uniform() < PHOTO_CLOTHING:
+            shirt = PhotoTexture.sample(rng, environments, shirt_colour)
+            sleeve = shirt if rng.uniform() < 0.7 else sleeve
+        if rng.uniform() < PHOTO_CLOTHING:
+            legwear = PhotoTexture.sample(rng, environments, legwear_colour)
     textures = {"skin": skin, "shirt": shirt, "sleeve": sleeve, "legwear": legwear, "shoes": shoes, "hair": hair}
     albedo = np.empty((len(rest), 3))
     for name, texture in textures.items():
@@ -239,3 +259,43 @@ def outfit_albedo(rng, body):
         if len(rows):
             albedo[rows] = texture.albedo(rest[rows], spacing[rows])
     return np.clip(albedo, 0.0, 1.0).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class PhotoTexture:
+    """Fabric with a photograph's texture: a crop of a panorama (:mod:`.environment`), tone-mapped,
+    divided by its mean colour and raised to a ``contrast``, times a ``tint``; mapped onto the rest
+    pose by a plane (a horizontal axis and the vertical), tiled by mirroring. Patterns of real
+    surfaces (carpet, bark, brick, foliage, print) at random scale, in a clothing colour."""
+
+    image: np.ndarray           # (S, S, 3) float32, mean 1 per channel
+    axes: np.ndarray            # (2, 3): rest-pose metres -> crop pixels, per axis
+    offset: np.ndarray          # (2,) crop pixels
+    tint: np.ndarray            # (3,) linear RGB
+    contrast: float
+
+    CROP_PX = 96
+
+    @classmethod
+    def sample(cls, rng, environments, tint):
+        radiance = environments.panorama(int(rng.integers(len(environments)))).radiance
+        height, width = radiance.shape[:2]
+        side = cls.CROP_PX
+        y, x = int(rng.integers(0, height - side)), int(rng.integers(0, width - side))
+        crop = radiance[y:y + side, x:x + side]
+        crop = crop / (1.0 + crop)  # tone-mapped: a bright window does not make the fabric white
+        per_metre = side / rng.uniform(0.15, 0.6)  # the crop covers 15-60 cm of cloth
+        # Filtered to the vertices' spacing: finer detail would alias between them.
+        crop = cv2.GaussianBlur(crop, (0, 0), 0.5 * VERTEX_SPACING_M * per_metre)
+        crop = crop / np.maximum(crop.reshape(-1, 3).mean(0), 1e-4)
+        heading = rng.uniform(0.0, 2.0 * np.pi)
+        axes = per_metre * np.array([[np.cos(heading), np.sin(heading), 0.0], [0.0, 0.0, -1.0]])
+        return cls(crop.astype(np.float32), axes, rng.uniform(0, side, 2), np.asarray(tint, np.float64),
+                   float(rng.uniform(0.6, 1.5)))
+
+    def albedo(self, points, footprint):
+        """Linear RGB albedo (M, 3) at rest-pose ``points`` (M, 3); ``footprint`` is not needed:
+        the crop is filtered to the vertices' spacing when drawn."""
+        uv = (np.asarray(points, np.float64) @ self.axes.T + self.offset).astype(np.float32)[:, None, :]
+        pattern = cv2.remap(self.image, uv, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)[:, 0, :]
+        return np.clip(self.tint * np.maximum(pattern, 0.0) ** self.contrast, 0.0, 1.0)

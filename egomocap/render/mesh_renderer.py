@@ -2,13 +2,16 @@
 
 Per frame: the posed mesh (:mod:`.anny_body`) goes into the camera frame; every vertex is
 projected through the lens (OCamCalib ``world2cam``); triangles facing the camera and inside the
-lens's field are z-buffered flat between their projected corners (:mod:`.raster`). The room,
-its furniture and the floor are ray-cast per pixel (planes and boxes are exact and cheap), and
-the mesh is drawn over them where it is nearer (the room on a grid half as fine as a crop, upsampled:
-it is the out-of-focus, textured part of the picture, and its texturing the costliest step). Lighting is a directional light plus a
-hemispherical ambient term, Gouraud-shaded on the body; the body's shadow on the floor is the mesh
-projected along the light onto z = 0. The camera's imperfections (exposure, white balance,
-vignetting, motion blur, noise, JPEG) come last (:func:`.scene.develop`).
+lens's field are z-buffered flat between their projected corners (:mod:`.raster`). The
+surroundings are either a procedural room, its furniture and floor ray-cast per pixel (planes and
+boxes are exact and cheap), or a photographed panorama (:mod:`.environment`: looked up along each
+ray, its ground the floor z = 0); the mesh is drawn over them where it is nearer (the
+surroundings on a grid half as fine as a crop, upsampled: they are the out-of-focus, textured part
+of the picture, and their texturing the costliest step). In a room the light is a directional
+light plus a hemispherical ambient term; in a panorama its own light, by spherical harmonics;
+Gouraud-shaded on the body either way. The body's shadow on the floor is the mesh projected along
+the light (the panorama's dominant one) onto z = 0. The camera's imperfections (exposure, white
+balance, vignetting, motion blur, noise, JPEG) come last (:func:`.scene.develop`).
 
 Labels come from the posed body (:class:`~.anny_body.PosedBody`): ``local_joints`` are its joints
 in the camera frame, ``joints_2d`` their projections. A joint is ``visible`` when it projects
@@ -113,11 +116,15 @@ class MeshRenderer:
         face_ok = facing & drawable[faces].all(axis=1)
 
         normals = vertex_normals(local.astype(np.float64), faces)
-        light = rotation.T @ look.lighting.direction
-        radiance = look.lighting.shade(albedo, normals, light, rotation.T @ np.array([0.0, 0.0, 1.0]),
-                                       np.ones(len(albedo))).astype(np.float32)
-        if look.lighting.shadows:
-            self._cast_shadow(mesh_vertices, faces, camera_from_world, look.lighting.direction, size, buffers)
+        if look.environment is not None:
+            radiance = look.environment.shade(albedo, normals @ rotation.T).astype(np.float32)
+            self._cast_shadow(mesh_vertices, faces, camera_from_world, look.environment.shadow()[0], size, buffers)
+        else:
+            light = rotation.T @ look.lighting.direction
+            radiance = look.lighting.shade(albedo, normals, light, rotation.T @ np.array([0.0, 0.0, 1.0]),
+                                           np.ones(len(albedo))).astype(np.float32)
+            if look.lighting.shadows:
+                self._cast_shadow(mesh_vertices, faces, camera_from_world, look.lighting.direction, size, buffers)
         rasterise(xy, np.linalg.norm(local, axis=1), faces, face_ok, radiance, face_part, buffers.depth,
                   buffers.radiance, buffers.part)
 
@@ -144,21 +151,13 @@ class MeshRenderer:
         grid = coarse = self.pixel_grid(size)
         if size != "full" and size % BACKGROUND_SCALE == 0 and self.crop.crop_size % (size // BACKGROUND_SCALE) == 0:
             coarse = self.pixel_grid(size // BACKGROUND_SCALE)
-        rays = coarse.rays
-        world_rays = rays @ rotation.T
-        room = look.appearance.room
-        distance, face = ray_room(origin, world_rays, room.low, room.high)
-        points = origin + world_rays * distance[:, None]
-        normals = room_normals(np.maximum(face, 0))
-        footprint = distance * coarse.spread
-        slant = np.maximum(np.abs(np.sum(normals * world_rays, axis=1)), 0.2)
-        albedo = look.appearance.room_albedo(face, points, footprint / slant)
-        part = np.where(face == 4, PART_FLOOR, PART_BACKGROUND).astype(np.uint8)
-        look.furniture.draw(origin, world_rays, distance, points, normals, albedo, part, footprint)
-        lighting = look.lighting
-        unlit = lighting.shade(albedo, normals, lighting.direction, np.array([0.0, 0.0, 1.0]), np.zeros(len(albedo)))
-        diffuse = np.clip(normals @ lighting.direction, 0.0, None) * (1.0 - lighting.ambient)
-        lit = unlit + albedo * diffuse[:, None] * lighting.colour  # Lighting.shade with the light on
+        world_rays = coarse.rays @ rotation.T
+        if look.environment is not None:
+            distance, lit, on_floor = look.environment.background(origin, world_rays)
+            part = np.where(on_floor, PART_FLOOR, PART_BACKGROUND).astype(np.uint8)
+            unlit = lit * np.float32(1.0 - look.environment.shadow()[1])
+        else:
+            distance, lit, unlit, part = self._room(origin, world_rays, coarse.spread, look)
         height, width = coarse.shape
         buffers = ShadingBuffers(np.full((height, width), np.inf, np.float32), np.zeros((height, width, 3), np.float32),
                                  np.zeros((height, width, 3), np.float32), np.zeros((height, width), np.uint8))
@@ -176,6 +175,25 @@ class MeshRenderer:
         outside = ~grid.inside
         fine.depth[outside], fine.radiance[outside], fine.shadowed[outside], fine.part[outside] = np.inf, 0.0, 0.0, 0
         return fine
+
+    @staticmethod
+    def _room(origin, world_rays, spread, look):
+        """The procedural room and furniture along world rays: (distance, lit radiance, radiance
+        without the directional light, part), per ray."""
+        room = look.appearance.room
+        distance, face = ray_room(origin, world_rays, room.low, room.high)
+        points = origin + world_rays * distance[:, None]
+        normals = room_normals(np.maximum(face, 0))
+        footprint = distance * spread
+        slant = np.maximum(np.abs(np.sum(normals * world_rays, axis=1)), 0.2)
+        albedo = look.appearance.room_albedo(face, points, footprint / slant)
+        part = np.where(face == 4, PART_FLOOR, PART_BACKGROUND).astype(np.uint8)
+        look.furniture.draw(origin, world_rays, distance, points, normals, albedo, part, footprint)
+        lighting = look.lighting
+        unlit = lighting.shade(albedo, normals, lighting.direction, np.array([0.0, 0.0, 1.0]), np.zeros(len(albedo)))
+        diffuse = np.clip(normals @ lighting.direction, 0.0, None) * (1.0 - lighting.ambient)
+        lit = unlit + albedo * diffuse[:, None] * lighting.colour  # Lighting.shade with the light on
+        return distance, lit, unlit, part
 
     def _cast_shadow(self, vertices, faces, camera_from_world, light_direction, size, buffers):
         """Darken the floor where the mesh, projected along the light onto z = 0, covers it."""

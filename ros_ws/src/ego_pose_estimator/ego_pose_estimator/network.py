@@ -8,7 +8,14 @@ the heatmap's mean ray (:func:`heatmap_rays`).
 
 Architecture (:data:`DEFAULT_CONFIG`)
 -------------------------------------
-- Encoder: a 3x3 stride-2 stem (1/2), then one residual stage per entry of ``widths``, each
+- Encoder, ``backbone``: "resnet" (the default, ours, trained from scratch) or
+  "efficientnet_lite0" (:mod:`.efficientnet_lite`, started from ImageNet weights by
+  ``egomocap train-estimator``): its first ``backbone_blocks`` inverted-residual blocks, 11 to
+  stop at 1/16 (112 channels) or all 16 to 1/32, skips at 1/4 (24) and 1/8 (40). With
+  ``encoder_size`` below ``input_size`` the 256 crop is resized bilinearly inside the network
+  first (cost goes with its square; the decoder's 1/4 maps are then resized to the 64x64 grid),
+  so that the crop, the renders and every caller stay as they are. The ResNet encoder:
+- a 3x3 stride-2 stem (1/2), then one residual stage per entry of ``widths``, each
   opening with a stride-2 basic block (two 3x3 conv + BN, 1x1 conv + BN shortcut, ReLU after the
   sum) followed by ``blocks - 1`` stride-1 blocks: 1/4, 1/8, 1/16, 1/32 of the input for four stages.
 - Heatmap head: upsample + conv with skip connections (a light U-Net / FPN decoder) from the
@@ -47,9 +54,15 @@ Inference: :func:`prepare_for_inference` (BN folded into the convolutions, chann
 optionally traced + frozen) and :func:`decode`; the preprocessing (crop, INTER_AREA resize,
 normalisation) and the end-to-end frame rate are :mod:`.estimator`'s, shared with foreign models.
 
-Normalisation: fixed (x / 255 - 0.5) / 0.5, i.e. [-1, 1], the same for every channel. The encoder
-is ours and trained from scratch (no ImageNet-pretrained weights to match), and a grey (mono8)
-camera replicated to three channels stays grey after a channel-independent normalisation.
+Normalisation: fixed (x / 255 - 0.5) / 0.5, i.e. [-1, 1], the same for every channel, for either
+encoder: a grey (mono8) camera replicated to three channels stays grey after a channel-independent
+normalisation, and EfficientNet-Lite's own (x - 127) / 128 differs from it by 0.4 % in scale and
+0.004 in offset, which the fine-tuning absorbs.
+
+The EfficientNet-Lite0 encoder at ``backbone_blocks`` 11 and ``encoder_size`` 192, decoder
+(64, 32): 0.91 M parameters; measured side by side with the default network on this 2-core host
+(torch fused + channels-last / ONNX Runtime, 2 threads, batch 1, the network alone): 12.8 / 6.6 ms
+against 14.2 / 7.9 ms; all 16 blocks at 256 took 18.5 / 10.9 ms.
 """
 
 import copy
@@ -66,9 +79,13 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from ego_msgs_py.crop import MO2CAP2_CROP
 from ego_msgs_py.skeleton import NUM_JOINTS
 
+from .efficientnet_lite import FEATURE_BLOCKS, EfficientNetLite0Features, block_specs
 from .output import EstimatorOutput
 
 DEFAULT_CONFIG = {
+    "backbone": "resnet",          # the encoder: BACKBONES
+    "backbone_blocks": 16,         # efficientnet_lite0: its first 16 (to 1/32) or 11 (to 1/16) blocks
+    "encoder_size": 256,           # the input is resized to this inside the network (cost ~ its square)
     "stem": 16,                    # stem channels (1/2 resolution)
     "widths": (32, 64, 128, 256),  # one residual stage each, 1/4 ... 1/32
     "blocks": (1, 2, 2, 1),        # residual blocks per stage
@@ -81,6 +98,9 @@ DEFAULT_CONFIG = {
     "joints": NUM_JOINTS,
 }
 
+# "resnet": ours, from scratch (stem, widths, blocks); "efficientnet_lite0": ImageNet-pretrained
+# (.efficientnet_lite), whose widths and blocks are its own.
+BACKBONES = ("resnet", "efficientnet_lite0")
 MODEL_FORMAT = "egoposenet"
 NORM_MEAN = 0.5  # on [0, 1] pixel values, every channel
 NORM_STD = 0.5
@@ -130,6 +150,10 @@ def check_config(config):
     if unknown:
         raise ValueError(f"unknown network config keys: {', '.join(sorted(unknown))}")
     cfg = {**DEFAULT_CONFIG, **(config or {})}
+    if cfg["backbone"] not in BACKBONES:
+        raise ValueError(f"backbone must be one of {', '.join(BACKBONES)}, got {cfg['backbone']!r}")
+    if cfg["backbone"] == "efficientnet_lite0":
+        cfg.update(_lite0_shape(cfg["backbone_blocks"], config or {}))
     widths, blocks, decoder = tuple(cfg["widths"]), tuple(cfg["blocks"]), tuple(cfg["decoder"])
     if len(widths) not in (3, 4):
         raise ValueError(f"widths must have 3 or 4 stages (down to 1/16 or 1/32), got {len(widths)}")
@@ -137,11 +161,29 @@ def check_config(config):
         raise ValueError(f"blocks must give at least 1 block for each of the {len(widths)} stages, got {blocks}")
     if len(decoder) != len(widths) - 1:
         raise ValueError(f"decoder must have {len(widths) - 1} widths (one per level up to 1/4), got {len(decoder)}")
-    if cfg["input_size"] % 2 ** (len(widths) + 1):
-        raise ValueError(f"input_size {cfg['input_size']} is not a multiple of {2 ** (len(widths) + 1)}")
+    for key in ("input_size", "encoder_size"):
+        if cfg[key] % 2 ** (len(widths) + 1):
+            raise ValueError(f"{key} {cfg[key]} is not a multiple of {2 ** (len(widths) + 1)}")
     if not cfg["distance_init"] > 0:
         raise ValueError(f"distance_init must be positive, got {cfg['distance_init']}")
     return {**cfg, "widths": widths, "blocks": blocks, "decoder": decoder}
+
+
+def _lite0_shape(backbone_blocks, given):
+    """stem, widths and blocks of the EfficientNet-Lite0 encoder keeping ``backbone_blocks``
+    blocks (its own, recorded for the decoder); ValueError where ``given`` sets others."""
+    if backbone_blocks not in (11, 16):
+        raise ValueError(f"backbone_blocks of efficientnet_lite0 must be 16 (to 1/32) or 11 (to 1/16), "
+                         f"got {backbone_blocks}")
+    ends = [b for b in FEATURE_BLOCKS if b < backbone_blocks]
+    specs = block_specs()
+    shape = {"stem": specs[0][0], "widths": tuple(specs[b][1] for b in ends),
+             "blocks": tuple(b - a for a, b in zip([-1] + ends[:-1], ends))}
+    for key, value in shape.items():
+        theirs = given.get(key, value)
+        if (tuple(theirs) if isinstance(theirs, (list, tuple)) else theirs) != value:
+            raise ValueError(f"{key} is set by the efficientnet_lite0 backbone ({value}), got {theirs}")
+    return shape
 
 
 class EgoPoseNet(nn.Module):
@@ -151,13 +193,17 @@ class EgoPoseNet(nn.Module):
         super().__init__()
         self.config = check_config(config)
         cfg = self.config
-        self.stem = ConvBN(3, cfg["stem"], 3, 2)
-        stages, cin = [], cfg["stem"]
-        for width, count in zip(cfg["widths"], cfg["blocks"]):
-            rest = (BasicBlock(width, width) for _ in range(count - 1))
-            stages.append(nn.Sequential(BasicBlock(cin, width, 2), *rest))
-            cin = width
-        self.stages = nn.ModuleList(stages)
+        if cfg["backbone"] == "efficientnet_lite0":
+            self.backbone = EfficientNetLite0Features(cfg["backbone_blocks"])
+        else:
+            self.stem = ConvBN(3, cfg["stem"], 3, 2)
+            stages, cin = [], cfg["stem"]
+            for width, count in zip(cfg["widths"], cfg["blocks"]):
+                rest = (BasicBlock(width, width) for _ in range(count - 1))
+                stages.append(nn.Sequential(BasicBlock(cin, width, 2), *rest))
+                cin = width
+            self.stages = nn.ModuleList(stages)
+        cin = cfg["widths"][-1]
         levels = []
         for skip, width in zip(reversed(cfg["widths"][:-1]), cfg["decoder"]):
             levels.append(UpLevel(cin, skip, width))
@@ -165,18 +211,25 @@ class EgoPoseNet(nn.Module):
         self.decoder = nn.ModuleList(levels)
         self.heatmap = nn.Conv2d(cin, cfg["joints"], 1)
 
+        self.heatmap_size = cfg["input_size"] // 4
         deep = cfg["widths"][-1]
-        deep_size = cfg["input_size"] // 2 ** (len(cfg["widths"]) + 1)
-        grid = min(cfg["distance_grid"], deep_size)
+        deep_size = cfg["encoder_size"] // 2 ** (len(cfg["widths"]) + 1)
+        window = -(-deep_size // cfg["distance_grid"])  # pooled to at most distance_grid cells a side
+        grid = deep_size // window
         self.distance_reduce = ConvBN(deep, cfg["distance_channels"], 1)
-        self.distance_pool = nn.AdaptiveAvgPool2d(grid) if grid != deep_size else nn.Identity()
+        # A fixed pooling window rather than an adaptive one: ONNX export needs static sizes.
+        self.distance_pool = nn.AvgPool2d(window) if window > 1 else nn.Identity()
         self.distance_mlp = nn.Sequential(
             nn.Linear(cfg["distance_channels"] * grid * grid, cfg["distance_hidden"]), nn.ReLU(inplace=True),
             nn.Linear(cfg["distance_hidden"], cfg["joints"]))
         self._init_weights()
 
     def _init_weights(self):
+        # A pretrained backbone keeps its own initialisation (efficientnet_lite.load_imagenet_weights).
+        pretrained = {id(m) for m in self.backbone.modules()} if hasattr(self, "backbone") else set()
         for m in self.modules():
+            if id(m) in pretrained:
+                continue
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
                 if m.bias is not None:
@@ -193,16 +246,28 @@ class EgoPoseNet(nn.Module):
         nn.init.normal_(last.weight, std=1e-3)
         nn.init.constant_(last.bias, math.log(math.expm1(self.config["distance_init"])))  # softplus^-1
 
-    def forward(self, x):
+    def encode(self, x):
+        """The encoder's features, finest (1/4) to deepest."""
+        if hasattr(self, "backbone"):
+            return self.backbone(x)
         x = self.stem(x)
         skips = []
         for stage in self.stages:
             x = stage(x)
             skips.append(x)
-        deep = x
+        return skips
+
+    def forward(self, x):
+        size = self.config["encoder_size"]
+        if size != self.config["input_size"]:  # config, not x.shape: a traced graph keeps the branch
+            x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
+        skips = self.encode(x)
+        x = deep = skips[-1]
         for level, skip in zip(self.decoder, reversed(skips[:-1])):
             x = level(x, skip)
         heatmaps = self.heatmap(x)
+        if size // 4 != self.heatmap_size:
+            heatmaps = F.interpolate(heatmaps, size=(self.heatmap_size,) * 2, mode="bilinear", align_corners=False)
         d = self.distance_pool(self.distance_reduce(deep))
         distances = F.softplus(self.distance_mlp(torch.flatten(d, 1)))
         return heatmaps, distances
@@ -277,8 +342,9 @@ def load_model(path):
 def fuse_batchnorm(model):
     """An eval-mode copy of ``model`` with every BatchNorm folded into the convolution before it."""
     fused = copy.deepcopy(model).eval()
-    for module in fused.modules():
-        if isinstance(module, ConvBN) and isinstance(module[1], nn.BatchNorm2d):
+    for module in fused.modules():  # ConvBN and efficientnet_lite.ConvBN6
+        if isinstance(module, nn.Sequential) and len(module) > 1 and isinstance(module[0], nn.Conv2d) \
+                and isinstance(module[1], nn.BatchNorm2d):
             module[0] = fuse_conv_bn_eval(module[0], module[1])
             module[1] = nn.Identity()
     return fused
