@@ -716,7 +716,8 @@ def write_outputs(report, results, out, save_predictions=None):
     markdown.write_text(markdown_table(report))
     # The pictures show the clip whose wearer travels farthest: the global trajectory says most there.
     shown_clip = max(results, key=lambda r: float(np.linalg.norm(np.diff(r["gt_global"][:, 0, :2], axis=0), axis=-1).sum()))
-    shown = [m for m in ("slam", "slam_smooth", "ours") if m in shown_clip["predictions"]]
+    shown = [m for m in ("slam", "slam_smooth", "ours") if m in shown_clip["predictions"]] \
+        or list(shown_clip["predictions"])[:3]  # a run of other methods shows its own
     error_over_time({LABELS[m]: per_frame_errors(shown_clip["predictions"][m], shown_clip["gt_global"]) for m in shown},
                     FPS, out.with_name(out.stem + "_error_over_time.png"),
                     title=f"{shown_clip['name']}: per-frame joint error after the Global-MPJPE alignment")

@@ -181,7 +181,8 @@ def test_the_commands_render_in_the_panoramas_they_are_given(folder, tmp_path, c
     recorded = json.loads(report.read_text())["environments"]
     assert recorded["panoramas"] == 2 and recorded["sha256"] == EnvironmentSet(folder).digest
     assert main(["eval", "--mocap", str(WALK), "--out", str(tmp_path / "none.json"), "--estimator", "oracle",
-                 "--max-frames", "12", "--methods", "slam", "--jobs", "1", "--environments", "none"]) == 0
+                 "--max-frames", "12", "--methods", "slam_one_euro", "--jobs", "1", "--environments", "none"]) == 0
+    assert (tmp_path / "none_error_over_time.png").is_file()  # drawn for whichever methods ran
     assert json.loads((tmp_path / "none.json").read_text())["environments"] is None
     capsys.readouterr()
     assert main(["eval", "--mocap", str(WALK), "--out", str(report), "--estimator", "oracle",

@@ -12,6 +12,9 @@ ego_global_optimizer:
     output_sigma_frames: 1.0  # Gaussian over the segments' stitched result, within the overlap (0: off)
     latency_mode: sliding     # sliding (each frame at once, refined later) or segment (when its segment is done)
     sliding_iterations: 1     # LBFGS iterations per stage and window in the sliding mode (warm-started)
+    sliding_pad_frames: 1     # copies of the newest frame ending each sliding window (it is given out one in)
+    sliding_measurement_gain: 0.35            # the newest pose moved this far toward the estimates...
+    sliding_measurement_lowpass_frames: 0.7958  # ...low-passed over this many frames (5 Hz at 25 fps)
     scale_mode: metric        # metric (odometry in metres) or body (estimate a monocular SLAM's scale)
     pose_source: odometry     # odometry (nav_msgs/Odometry) or pose (geometry_msgs/PoseStamped)
     odometry_topic: /ego/camera/odom

@@ -97,6 +97,14 @@ class OptimizerConfig:
     # Per stage and window in the sliding mode (sliding.py): warm-started, one goes most of the way
     # (oracle, demo clip: Global MPJPE +2.4 % against 3) for 24 % less time per window.
     sliding_iterations: int = 1
+    # The sliding window's newest frame (sliding.py): held for this many frames at the window's
+    # end, so that the frame given out is not the edge of the prior's window, where the VAE
+    # reconstructs worst; and fused with the newest estimates, low-passed over a time constant of
+    # this many frames (the one-euro filter's 5 Hz at 25 fps), at this gain. Chosen on val
+    # (docs/optimiser.md, "The sliding window's newest frame").
+    sliding_pad_frames: int = 1
+    sliding_measurement_gain: float = 0.35
+    sliding_measurement_lowpass_frames: float = 0.7958
     scale_mode: str = "metric"        # metric (odometry in metres) | body (estimate the SLAM scale)
     # The body scale estimator's toe noise: about 1.6x the estimator's per-axis toe error (scale.py);
     # 8 cm suits the oracle estimator (README "Scale from the body").
@@ -118,6 +126,11 @@ class OptimizerConfig:
         for name in ("iterations", "sliding_iterations"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1 (got {getattr(self, name)})")
+        if not 0 <= self.sliding_pad_frames < self.segment_length - 1:
+            raise ValueError(f"sliding_pad_frames must be in [0, {self.segment_length - 1}) (got {self.sliding_pad_frames})")
+        if not 0.0 <= self.sliding_measurement_gain <= 1.0 or not self.sliding_measurement_lowpass_frames >= 0:
+            raise ValueError(f"sliding_measurement_gain must be in [0, 1] and sliding_measurement_lowpass_frames not "
+                             f"negative (got {self.sliding_measurement_gain}, {self.sliding_measurement_lowpass_frames})")
         if not self.output_sigma_frames >= 0:
             raise ValueError(f"output_sigma_frames must be 0 (off) or positive (got {self.output_sigma_frames})")
 

@@ -15,6 +15,18 @@ result at once: strictly causal, no wait for a segment to fill. Each window
   ``scale_mode="body"``, scales the odometry by the body's running estimate, re-solved every
   ``config.stride`` frames (the segment mode's cadence).
 
+The frame given out is not the window's last: the window ends with ``config.sliding_pad_frames``
+(1) copies of the newest frame. A VAE prior reconstructs a window's edge frames worst, and the
+newest frame at the edge has no later frame to be smooth with; held once, it sits one frame in,
+with the copy as its (still) future. And its pose is fused with the newest estimates as a
+complementary filter fuses a model's prediction with a measurement: out = optimised +
+``sliding_measurement_gain`` (0.35) x (measured - optimised), the measurement being the
+estimator's poses (local, and moved to the world by the frame's camera pose) low-passed over a
+time constant of ``sliding_measurement_lowpass_frames``. With both at 0 this is the plain window's
+newest frame. Measured on val and test (docs/optimiser.md, "The sliding window's newest frame"):
+the plain window's newest frame lost to the causal one-euro filter on all three MPJPEs, mostly at
+the wrists and elbows, where it was worse than the estimator's own poses, not lagging them.
+
 A stream shorter than a window is padded at its start with its first frame. ``flush()`` ends the
 stream (nothing is left to give out: every frame was given out when pushed).
 """
@@ -51,6 +63,7 @@ class SlidingOptimizer:
         self._bone_sum = np.zeros(NUM_JOINTS)
         self._last_pose = None       # latest tracked pose (odometry units) that left the window
         self._scale = 1.0
+        self._measured = None  # the newest estimates low-passed (camera frame)
         self.scale_estimator = None
         if self.config.scale_mode == "body":
             from .scale import BodyScaleEstimator
@@ -81,27 +94,42 @@ class SlidingOptimizer:
         return []
 
     def _optimise_window(self):
-        length = self.config.segment_length
-        frames = list(self._window)
-        pad = length - len(frames)
-        frames = [frames[0]] * pad + frames
+        length, held = self.config.segment_length, self.config.sliding_pad_frames
+        frames = list(self._window)[-(length - held):]
+        frames = frames + [frames[-1]] * held
+        frames = [frames[0]] * (length - len(frames)) + frames
         raw = np.stack([f.cam_to_world for f in frames])
         poses, source = metric_camera_poses(raw, self._last_pose, self._scale)
         inputs = segment_inputs(frames, poses, self._bone_sum / self._pushed, self.config)
         has_pose = source != "none"
         inputs.warm_start = True
         if self._previous is not None:
+            # The previous window's real frames but its first are this window's first ones.
             previous_local, previous_world = self._previous
-            inputs.previous_local = torch.from_numpy(previous_local[1:]).float()
+            inputs.previous_local = torch.from_numpy(previous_local[1:length - held]).float()
             if np.isfinite(previous_world).all():
-                inputs.previous_world = torch.from_numpy(previous_world[1:]).float()
+                inputs.previous_world = torch.from_numpy(previous_world[1:length - held]).float()
         local, world, local_ms, global_ms = self.segment.optimise(inputs, global_stage=bool(has_pose.all()))
         self.timing.local_ms.append(local_ms)
         self.timing.global_ms.append(global_ms)
         local, world = local.double().numpy(), world.double().numpy()
         world[~has_pose] = np.nan
         self._previous = (local, world)
-        return FrameResult(self._pushed - 1, frames[-1].stamp, local[-1], world[-1], source[-1], self._scale)
+        newest = length - 1 - held
+        out_local, out_world = local[newest], world[newest]
+        gain = self.config.sliding_measurement_gain
+        if gain:
+            # Low-passed in the camera frame, then moved by the frame's camera pose: a filter in
+            # the world would lag every head movement.
+            alpha = 1.0 / (1.0 + self.config.sliding_measurement_lowpass_frames)
+            estimate = frames[newest].local
+            measured = estimate if self._measured is None else self._measured + alpha * (estimate - self._measured)
+            self._measured = measured
+            out_local = out_local + gain * (measured - out_local)
+            if has_pose[newest]:
+                measured_world = measured @ poses[newest, :3, :3].T + poses[newest, :3, 3]
+                out_world = out_world + gain * (measured_world - out_world)
+        return FrameResult(self._pushed - 1, frames[newest].stamp, out_local, out_world, source[newest], self._scale)
 
 
 def optimize_sliding(camera, local_prior, global_prior, heatmaps, local_init, cam_to_world,
