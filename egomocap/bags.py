@@ -508,7 +508,8 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
             record = {"made_by": "egomocap bag make", "egomocap_version": version, "egomocap_commit": commit,
                       "clip": clip.name, "mocap": str(mocap.resolve()), "calibration": str(calibration.resolve()),
                       "model": str(model), "renderer": renderer, "seed": seed, "frames": len(local), "fps": FPS, "t0_ns": BAG_T0_NS,
-                      "images": images, "image_topic": image_topic, "slam_tracked_frames": int(slam.tracked.sum())}
+                      "images": images, "image_topic": image_topic, "slam_tracked_frames": int(slam.tracked.sum()),
+                      "environments": str(environments) if environments else None}
             writer.set_custom_data(METADATA_KEY, json.dumps(record))
             messages = sum(writer.counts.values())
         (staging / out.name).rename(out)

@@ -19,6 +19,7 @@ from egomocap.bags import BAG_T0_NS, FRAME_NS, Bag, BagReadError, bag_info, fish
 from egomocap.cli import main
 from egomocap.dataset import FPS, egocentric_clip, slam_seed
 from egomocap.evaluate import cached_estimator, prepare_clip
+from egomocap.paths import default_environments
 from egomocap.slam_sim import SlamNoise, simulate_slam
 
 from data_files import CALIBRATIONS, FULL_DATA, WALK, needs_full_data
@@ -92,7 +93,9 @@ def test_a_frame_made_from_a_crop_preprocesses_back_to_it_exactly(estimator):
 
 def test_made_bag_holds_the_offline_benchmarks_inputs(bags, lossy_seed, estimator):
     info = bag_info(bags["png"])
-    inputs = prepare_clip(CLIP, CALIBRATION, estimator="shipped", seed=lossy_seed, max_frames=FRAMES)
+    # `bag make` sets the clip where `egomocap eval` does: in the shared panoramas where they are found.
+    inputs = prepare_clip(CLIP, CALIBRATION, estimator="shipped", seed=lossy_seed, max_frames=FRAMES,
+                          environments=default_environments())
     tracked = np.isfinite(inputs.slam).all(axis=(1, 2))
     assert 0 < tracked.sum() < FRAMES
     assert {t.name: t.count for t in info.topics.values()} == {
@@ -104,6 +107,7 @@ def test_made_bag_holds_the_offline_benchmarks_inputs(bags, lossy_seed, estimato
     assert (made["clip"], made["seed"], made["frames"], made["fps"], made["images"], made["slam_tracked_frames"]) == (
         inputs.name, lossy_seed, FRAMES, 25.0, "png", tracked.sum())
     assert made["calibration"] == str(CALIBRATION.resolve()) and made["mocap"] == str(CLIP.resolve())
+    assert made["environments"] == (str(default_environments()) if default_environments() else None)
 
     # Log time = header stamp = t0 + i / 25 s; each frame's odometry comes before its image.
     stamps = {BAG_T0_NS + i * FRAME_NS for i in range(FRAMES)}
@@ -164,7 +168,8 @@ def test_a_mesh_bag_holds_the_mesh_evals_inputs(tmp_path, estimator):
     result = run("bag", "make", "--mocap", CLIP, "--out", tmp_path / "mesh", "--max-frames", frames,
                  "--renderer", "mesh", "--calibration", CALIBRATION)
     assert result.returncode == 0, result.stderr
-    inputs = prepare_clip(CLIP, CALIBRATION, estimator="shipped", max_frames=frames, renderer="mesh")
+    inputs = prepare_clip(CLIP, CALIBRATION, estimator="shipped", max_frames=frames, renderer="mesh",
+                          environments=default_environments())
     info = bag_info(tmp_path / "mesh")
     assert info.made_by["renderer"] == "mesh" and info.topics[topics.IMAGE_COMPRESSED].count == frames
     truth = np.stack([convert.pose_array_to_joints(m) for _, m in read_messages(tmp_path / "mesh", topics.GT_GLOBAL_POSE)])

@@ -68,6 +68,7 @@ def test_live_output_equals_the_offline_eval_frame_for_frame(bag, tmp_path):
     offline_dir = tmp_path / "offline"
     subprocess.run([sys.executable, "-m", "egomocap.cli", "eval", "--mocap", str(CLIP), "--max-frames", str(FRAMES),
                     "--methods", "ours", "ours_rigid", "ours_sliding", "--calibration", str(CALIBRATIONS["mo2cap2"]),
+                    "--environments", "none",  # as make_bag renders by default: a room
                     "--jobs", "1", "--out", str(offline_dir / "REPORT.json"), "--save-predictions", str(offline_dir)],
                    check=True, capture_output=True, timeout=600)
     offline = np.load(next(offline_dir.glob("*.npz")))
