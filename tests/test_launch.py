@@ -3,6 +3,7 @@ graph until Ctrl-C; the launch file of full ROS installs passes the same files."
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -29,7 +30,7 @@ def test_launch_starts_both_nodes_and_stops_them_on_ctrl_c(processes, tmp_path):
     assert {"ego_pose_estimator", "ego_global_optimizer"} <= set(names)
     output = processes.output(proc)
     assert "[ego_pose_estimator]" in output and "estimating compressed images" in output
-    assert "[ego_global_optimizer]" in output and "threads                    = 2" in output
+    assert "[ego_global_optimizer]" in output and re.search(r"\bthreads +=\s*2\b", output)  # names padded alike
     assert processes.interrupt(proc) == 0, processes.output(proc)
     assert "stopped (ego_pose_estimator 0, ego_global_optimizer 0)" in processes.output(proc)
     assert (tmp_path / "ego_global_optimizer.log").read_text().count("parameters:") == 1
