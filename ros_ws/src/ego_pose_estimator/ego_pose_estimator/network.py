@@ -60,9 +60,8 @@ normalisation, and EfficientNet-Lite's own (x - 127) / 128 differs from it by 0.
 0.004 in offset, which the fine-tuning absorbs.
 
 The EfficientNet-Lite0 encoder at ``backbone_blocks`` 11 and ``encoder_size`` 192, decoder
-(64, 32): 0.91 M parameters; measured side by side with the default network on this 2-core host
-(torch fused + channels-last / ONNX Runtime, 2 threads, batch 1, the network alone): 12.8 / 6.6 ms
-against 14.2 / 7.9 ms; all 16 blocks at 256 took 18.5 / 10.9 ms.
+(64, 32), has 0.91 M parameters and runs about as fast as the default network; all 16 blocks at
+256 take half as long again (docs/estimator.md, "Estimator v3").
 """
 
 import copy
