@@ -158,7 +158,7 @@ def _mesh_frames(renderer, sequence, name, indices, size, seed, environments=Non
     ``environments``, an EnvironmentSet), the camera on the body's head."""
     from ego_msgs_py.transforms import apply_transform, invert_transform
 
-    from .anny_body import AnnyBody, BodyShape as AnnyShape
+    from .anny_body import AnnyBody, BodyShape as AnnyShape  # the mesh body's, not .body's capsule shape
     from .looks import MeshLook
 
     rng = np.random.default_rng([seed, name_seed(name)])
