@@ -52,16 +52,19 @@ def _skeleton(canvas, pixels, colour, thickness):
         cv2.circle(canvas, tuple(point), (thickness + 1) << shift, colour, -1, cv2.LINE_AA, shift)
 
 
+def _tile(cache, crop, uv_pred, index, size, thickness):
+    """Render ``index`` of ``cache`` at ``size`` square with its true skeleton (green) and the
+    predicted one (magenta, one pixel thinner)."""
+    tile = cv2.resize(np.ascontiguousarray(cache.images[index]), (size, size), interpolation=cv2.INTER_LINEAR)
+    scale = size / crop.input_size
+    to_tile = lambda uv: (crop.fisheye_to_grid(uv, crop.input_size) + 0.5) * scale - 0.5  # noqa: E731
+    _skeleton(tile, to_tile(cache.labels["joints_2d"][index]), (40, 220, 40), thickness)
+    _skeleton(tile, to_tile(uv_pred[index]), (240, 40, 220), thickness - 1)
+    return tile
+
+
 def picture_row(cache, crop, uv_pred, indices, caption):
-    tiles = []
-    for index in indices:
-        tile = cv2.resize(np.ascontiguousarray(cache.images[index]), (TILE, TILE), interpolation=cv2.INTER_LINEAR)
-        scale = TILE / crop.input_size
-        to_tile = lambda uv: (crop.fisheye_to_grid(uv, crop.input_size) + 0.5) * scale - 0.5  # noqa: E731
-        _skeleton(tile, to_tile(cache.labels["joints_2d"][index]), (40, 220, 40), 3)
-        _skeleton(tile, to_tile(uv_pred[index]), (240, 40, 220), 2)
-        tiles.append(tile)
-    row = np.concatenate(tiles, axis=1)
+    row = np.concatenate([_tile(cache, crop, uv_pred, index, TILE, 3) for index in indices], axis=1)
     band = np.zeros((36, row.shape[1], 3), np.uint8)
     cv2.putText(band, caption, (10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.75, (255, 255, 255), 2, cv2.LINE_AA)
     return np.concatenate([band, row], axis=0)
@@ -140,15 +143,7 @@ def contact_sheet(rendered, crop):
     for set_name, (cache, uv) in rendered.items():
         count = SHEET_COLUMNS * SHEET_ROWS
         indices = np.linspace(0, len(cache) - 1, count).astype(int)
-        tiles = []
-        for index in indices:
-            tile = cv2.resize(np.ascontiguousarray(cache.images[index]), (SHEET_TILE, SHEET_TILE),
-                              interpolation=cv2.INTER_LINEAR)
-            scale = SHEET_TILE / crop.input_size
-            to_tile = lambda p: (crop.fisheye_to_grid(p, crop.input_size) + 0.5) * scale - 0.5  # noqa: E731
-            _skeleton(tile, to_tile(cache.labels["joints_2d"][index]), (40, 220, 40), 2)
-            _skeleton(tile, to_tile(uv[index]), (240, 40, 220), 1)
-            tiles.append(tile)
+        tiles = [_tile(cache, crop, uv, index, SHEET_TILE, 2) for index in indices]
         grid = np.concatenate([np.concatenate(tiles[r * SHEET_COLUMNS:(r + 1) * SHEET_COLUMNS], axis=1)
                                for r in range(SHEET_ROWS)], axis=0)
         band = np.zeros((30, grid.shape[1], 3), np.uint8)

@@ -55,7 +55,7 @@ def test_the_sun_lights_what_faces_it_and_casts_the_shadow(folder):
     turned, _ = field.dominant_light(math.pi / 2)
     assert math.degrees(math.acos(turned @ np.array([0.0, sun[0], sun[2]]))) < 10
     setting = PanoramaSetting(field, 0.0, 1.0)
-    assert setting.shadow()[1] > 0.5
+    assert setting.shadow[1] > 0.5
 
 
 def test_rays_look_up_sky_and_ground_and_turn_with_the_yaw(tmp_path):

@@ -205,8 +205,10 @@ class PanoramaSetting:
         """Diffuse radiance (N, 3) of surfaces of ``albedo`` (N, 3) with world ``world_normals``."""
         return albedo * self.panorama.irradiance(world_normals, self.yaw) * self.exposure
 
+    @functools.cached_property
     def shadow(self):
-        """(world direction toward the light the shadow is cast from, share of the floor's light it takes)."""
+        """(world direction toward the light the shadow is cast from, share of the floor's light it
+        takes); once per look, not per frame."""
         direction, directionality = self.panorama.dominant_light(self.yaw)
         if direction[2] < 0.3:  # light from the horizon or below: a soft shadow under the body
             direction, directionality = np.array([0.0, 0.0, 1.0]), 0.0

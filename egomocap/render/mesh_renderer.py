@@ -118,7 +118,7 @@ class MeshRenderer:
         normals = vertex_normals(local.astype(np.float64), faces)
         if look.environment is not None:
             radiance = look.environment.shade(albedo, normals @ rotation.T).astype(np.float32)
-            self._cast_shadow(mesh_vertices, faces, camera_from_world, look.environment.shadow()[0], size, buffers)
+            self._cast_shadow(mesh_vertices, faces, camera_from_world, look.environment.shadow[0], size, buffers)
         else:
             light = rotation.T @ look.lighting.direction
             radiance = look.lighting.shade(albedo, normals, light, rotation.T @ np.array([0.0, 0.0, 1.0]),
@@ -155,7 +155,7 @@ class MeshRenderer:
         if look.environment is not None:
             distance, lit, on_floor = look.environment.background(origin, world_rays)
             part = np.where(on_floor, PART_FLOOR, PART_BACKGROUND).astype(np.uint8)
-            unlit = lit * np.float32(1.0 - look.environment.shadow()[1])
+            unlit = lit * np.float32(1.0 - look.environment.shadow[1])
         else:
             distance, lit, unlit, part = self._room(origin, world_rays, coarse.spread, look)
         height, width = coarse.shape
