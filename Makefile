@@ -14,7 +14,7 @@ ROS_SOURCES := $(shell find ros_ws/src -type f -not -path '*/__pycache__/*' 2>/d
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export FASTRTPS_DEFAULT_PROFILES_FILE := $(CURDIR)/egomocap/config/fastdds_localhost_shm.xml
 
-.PHONY: install demo test test-under-load clean
+.PHONY: install demo test test-fast test-under-load clean
 
 BODY_MODEL := $(VENV)/.body_model
 
@@ -52,6 +52,10 @@ demo: install
 
 test: install
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+# The inner loop: no test that starts ROS processes over DDS (`ros`) or takes over ~10 s (`slow`).
+test-fast: install
+	$(BIN)/python -m pytest -q -m "not ros and not slow" $(PYTEST_ARGS)
 
 # The suite twice in a row beside two busy loops (issue 18's check; about 35 min on 2 cores).
 test-under-load: install

@@ -1,4 +1,4 @@
-"""A minimal BVH reader of our own for the round-trip tests: independent of egomocap.export."""
+"""A minimal BVH reader of our own for the round-trip tests: independent of egomocap.bags.export."""
 
 import numpy as np
 

@@ -15,10 +15,11 @@ from pathlib import Path
 
 import pytest
 
-from egomocap.ros_env import claim_domain_id, localhost_environment
+from egomocap.data.paths import FULL_DATA_HINT, full_data_candidates
+from egomocap.runs.ros_env import claim_domain_id, localhost_environment
+
 from data_files import CALIBRATIONS, FULL_DATA_FOUND, REPO
 from proc_table import all_pids, running, state_and_parent
-from egomocap.paths import FULL_DATA_HINT, full_data_candidates
 
 DOMAIN = claim_domain_id()
 os.environ.update(localhost_environment(DOMAIN.domain_id))
@@ -50,11 +51,18 @@ def pytest_configure(config):
 
     answer_ctrl_c()  # run as a background job, the suite would hand an ignored SIGINT to all it starts
     config.addinivalue_line("markers", "full_data: needs the full development data set, not only data/")
+    config.addinivalue_line("markers", "ros: starts ROS processes that talk over real DDS (nodes, bag play and "
+                                       "record, the live graph); every test using the `processes` fixture has it")
+    config.addinivalue_line("markers", "slow: takes over about 10 s on 2 cores (a training, a render, an eval run)")
     if not FULL_DATA_FOUND and os.environ.get("EGOMOCAP_REQUIRE_FULL_DATA") == "1":
         raise pytest.UsageError(f"EGOMOCAP_REQUIRE_FULL_DATA=1, but {_full_data_missing()}")
 
 
+@pytest.hookimpl(tryfirst=True)  # before `-m` deselects by marker
 def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if "processes" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.ros)
     if FULL_DATA_FOUND:
         return
     skip = pytest.mark.skip(reason="needs the full data set (egomocap data fetch, or ../shared/data)")

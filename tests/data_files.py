@@ -2,15 +2,21 @@
 
 The repository's own small set (``data/``) is always there: the calibrations and the clips the
 core tests use. The full development set (every mocap clip, the foreign bags) is found as
-``egomocap.paths.full_data`` finds it. Tests that need it carry the ``full_data`` mark: they are
+``egomocap.data.paths.full_data`` finds it. Tests that need it carry the ``full_data`` mark: they are
 skipped with one line when it is absent, and fail the run instead under
 ``EGOMOCAP_REQUIRE_FULL_DATA=1`` (what CI sets).
 """
 
 import pytest
 
-from egomocap.paths import (EGOWHOLEMOCAP_CALIBRATION, MO2CAP2_CALIBRATION, REPOSITORY as REPO, REPOSITORY_DATA,
-                            full_data, full_data_candidates)
+from egomocap.data.paths import (
+    EGOWHOLEMOCAP_CALIBRATION,
+    MO2CAP2_CALIBRATION,
+    REPOSITORY_DATA,
+    full_data,
+    full_data_candidates,
+)
+from egomocap.data.paths import REPOSITORY as REPO
 
 FULL_DATA_FOUND = full_data(must_exist=False)
 # Where the full set's files would be; they exist only when FULL_DATA_FOUND.

@@ -2,7 +2,7 @@
 <!-- Fast DDS participant profile for one machine: shared memory with a 16 MiB segment (1024x1024
      rgb8 frames fit, so large images are not fragmented over UDP) and UDP only on 127.0.0.1, so
      discovery never leaves the machine. Loaded through FASTRTPS_DEFAULT_PROFILES_FILE by the
-     Makefile, the tests and the demo (egomocap.ros_env). -->
+     Makefile, the tests and the demo (egomocap.runs.ros_env). -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <transport_descriptors>

@@ -1,7 +1,7 @@
 """The wearer as a human mesh: anny (NAVER LABS, Apache-2.0 code, CC0 MakeHuman data) posed
 from the mocap's 15 joints and head frame, with a shape drawn per look.
 
-Facts about anny measured here are in ``../shared/notes/ANNY.md``. We use its 31-bone CMU /
+We use its 31-bone CMU /
 MotionBuilder rig (``cmu_mb``), the full 13,718-vertex mesh, linear blend skinning and the
 "world-orient" pose parameters: each bone gets a world orientation, and its head follows from its
 parent's tail, so the bones keep anny's own lengths for the drawn body shape.
@@ -23,8 +23,8 @@ bone's start, 5-6 cm above the shoulder joints like the rigs' base of the neck.
 **The camera** hangs on anny's head bone as the real rig's cap does (``HEAD_CAMERA``): its
 offsets were chosen on the standing, arms-down body of every drawn height so that the lens is
 clear of the forehead and the neck lies 0.27-0.29 m away, 53-58 degrees off the axis toward the
-image bottom (METHOD_FACTS.md, "What the real rig sees"); the chin and nose then show at the
-image bottom. ``tests/test_anny_body.py`` checks these figures.
+image bottom (docs/cameras.md, "What the real rig sees"); the chin and nose then show at the
+image bottom. ``tests/tools/test_mesh_render.py`` checks these figures.
 
 The body model is built once per machine (about a minute) into ``model_cache_folder()``; after
 that it loads in a fraction of a second. ``make install`` builds it.
@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from ego_msgs_py.skeleton import JOINT_INDEX, NUM_JOINTS
-from egomocap.headcam import HeadCamera
+from egomocap.synth.headcam import HeadCamera
 
 from .body import PART_ID
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ego_msgs_py.skeleton import JOINT_INDEX
-from egomocap.headcam import HeadCamera
+from egomocap.synth.headcam import HeadCamera
 
 # Per-pixel part ids. Ids below FIRST_BODY_PART are not the wearer.
 PART_NAMES = (
@@ -45,7 +45,7 @@ LEG_PARTS = tuple(PART_ID[f"{side}_{piece}"] for side in "RL" for piece in ("thi
 GROUP_NAMES = ("skin", "shirt", "sleeve", "trousers", "lower_leg", "shoes")
 GROUP_ID = {name: i for i, name in enumerate(GROUP_NAMES)}
 
-# The mean egocentric pose of the authors' release (METHOD_FACTS.md), camera frame, metres.
+# The mean egocentric pose of the authors' release (docs/cameras.md), camera frame, metres.
 MEAN_LOCAL_POSE = np.array([
     [6, 234, 176],
     [146, 233, 221], [259, 188, 404], [281, 73, 488],
@@ -266,7 +266,7 @@ def _head_and_neck(camera_from_head, neck_joint, shape):
 # The mount that fits MEAN_LOCAL_POSE (the release's mean pose has no head): the skull base 0.10 m
 # above its Neck joint and 1.6 cm in front of it (a neck leaning slightly forward), so the head sits
 # on the mean pose's shoulders, the lens about 12 cm in front of the face at nose height. Mocap
-# sequences carry their own camera_from_head (egomocap.headcam.HeadCamera, fitted to real clips).
+# sequences carry their own camera_from_head (egomocap.synth.headcam.HeadCamera, fitted to real clips).
 MEAN_POSE_CAMERA = HeadCamera(forward_m=0.24, up_m=0.04, pitch_deg=98.0)
 
 

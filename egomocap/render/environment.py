@@ -213,3 +213,9 @@ class PanoramaSetting:
         if direction[2] < 0.3:  # light from the horizon or below: a soft shadow under the body
             direction, directionality = np.array([0.0, 0.0, 1.0]), 0.0
         return direction, 0.2 + 0.7 * directionality
+
+
+@functools.lru_cache(maxsize=None)
+def environment_set(folder):
+    """The :class:`EnvironmentSet` of ``folder``, loaded once per process."""
+    return EnvironmentSet(folder)

@@ -3,7 +3,7 @@
 A fisheye lens bends straight edges, so a triangle is not a triangle in the image; but the body
 mesh's triangles are small (1-2 cm), and with each vertex projected through the lens exactly, a
 triangle drawn flat between its projected corners differs from exact ray casting by a fraction of
-a pixel except for the nearest faces (ANNY.md: silhouettes overlap 0.95-0.99). Depth is the
+a pixel except for the nearest faces. Depth is the
 Euclidean camera distance interpolated in the image, the quantity the labels' visibility test
 compares with.
 

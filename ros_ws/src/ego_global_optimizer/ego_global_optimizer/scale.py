@@ -31,7 +31,7 @@ bounded to the last ``max_pairs`` pairs (60 s at 25 fps), so the estimate follow
 scale changes. Frames with NaN in either pose (not tracked) give no pairs.
 
 Measured on the project's 57 converted clips (data/ego, 25 fps) with the noise model of
-tests/test_scale.py on the local pose (3 cm iid plus 2 cm slowly varying, per joint), SLAM
+tests/global_optimizer/test_scale.py on the local pose (3 cm iid plus 2 cm slowly varying, per joint), SLAM
 simulated with its default noise at scale 0.4, four noise seeds per clip (relative error of k;
 "None" is the share of runs without an answer):
 

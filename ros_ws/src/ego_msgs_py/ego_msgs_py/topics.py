@@ -1,4 +1,4 @@
-"""Default topic names, frame ids and QoS profiles of the graph (CONTRACT.md); all remappable."""
+"""Default topic names, frame ids and QoS profiles of the graph (docs/reference.md); all remappable."""
 
 IMAGE_RAW = "/ego/fisheye/image_raw"
 IMAGE_COMPRESSED = "/ego/fisheye/image_raw/compressed"

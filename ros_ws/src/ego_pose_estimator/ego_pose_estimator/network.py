@@ -463,7 +463,7 @@ def heatmap_rays(maps, rays, camera):
     behind the body, say) a map spreads over the places it may be, and its mean ray is nearer the
     truth on average than its highest peak: a better pose frame by frame, but no better an input
     for the segment optimiser, whose reprojection term pulls toward the peaks (docs/estimator.md,
-    "Decoding": measured on val and on the benchmark). ``egomocap.train_estimator.joint_position_loss``
+    "Decoding": measured on val and on the benchmark). ``egomocap.train.estimator.joint_position_loss``
     is the same placement in torch, so that training can score it (``--joint-weight``).
     """
     weights = maps.reshape(maps.shape[:-2] + (-1,)).astype(np.float64) ** RAY_WEIGHT_POWER
