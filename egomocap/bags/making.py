@@ -8,7 +8,7 @@ ground-truth joints. Each image is the eval's render at the network crop
 (:func:`egomocap.eval.inputs.rendered_crops`), upscaled by nearest neighbour and placed at the crop
 in a black full-size frame (:func:`fisheye_frame`): the estimator's own preprocessing (crop,
 ``cv2.INTER_AREA`` resize by an integer factor) averages identical pixels and gives back the render
-bit for bit. Rendering full 1280x1024 frames would cost 0.69 s each, and the network would still
+bit for bit. Rendering full 1280x1024 frames would cost far more, and the network would still
 see only their resized crop. PNG keeps the frames lossless, so the live estimates equal the
 offline ones."""
 
@@ -37,7 +37,7 @@ IMAGE_KINDS = ("png", "raw")
 # image_transport's format string: an rgb8 image, PNG-compressed from OpenCV's bgr8 order.
 PNG_FORMAT = "rgb8; png compressed bgr8"
 # Lossless whatever the settings. Each row of an upscaled frame repeats the one above, which the
-# "up" filter turns into zeros: 10 ms and ~150 kB a frame at level 1, against 24 ms with the default filters.
+# "up" filter turns into zeros, so the fastest level compresses these frames about as well as any.
 PNG_LEVEL = 1
 
 

@@ -59,9 +59,8 @@ POSE_CHUNK = 200
 @dataclass
 class MeshClip:
     """The anny body and look one clip is drawn with (one per clip and seed, as the capsule
-    scene's), posed once for every frame of the clip: the clip's meshes are kept while it is
-    rendered (164 kB a frame) rather than posed again, which cost 18 ms a frame on this 2-core
-    machine beside the training, next to about 40 ms for a whole render."""
+    scene's), posed once for every frame of the clip: the clip's meshes (164 kB a frame) are kept
+    while it is rendered rather than posed again, which would cost about half a render."""
 
     body: object               # egomocap.render.anny_body.AnnyBody
     look: object               # egomocap.render.looks.MeshLook

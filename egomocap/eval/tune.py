@@ -21,8 +21,8 @@ WEIGHT_FACTORS = (0.25, 0.5, 2.0, 4.0)
 ITERATIONS = (1, 2, 3, 4, 6)
 OUTPUT_SIGMAS = (0.0, 0.75, 1.0, 1.5)  # frames; the filter reaches the overlap's 2 frames either way
 SMOOTH_SIGMAS = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
-# Tuned on val with the shipped estimator (mean of the three MPJPEs): 5 Hz and beta 0, 127.55 mm,
-# against 127.60 at 6 Hz, 127.66 at 4 Hz and 129.14 at the filter's usual 1 Hz, 0.5.
+# Around the one-euro filter's usual 1 Hz and beta 0.5, wide enough that val's best (5 Hz and beta
+# 0, docs/benchmark.md) lies inside the grid.
 ONE_EURO_MIN_CUTOFFS_HZ = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
 ONE_EURO_BETAS = (0.0, 0.1, 0.3, 0.5, 1.0, 2.0, 5.0)
 SINGLE_WEIGHT_FACTORS = (0.01, 0.1, 0.3, 3.0, 10.0, 100.0)

@@ -114,27 +114,40 @@ def _capsule_frames(renderer, sequence, name, indices, size, seed):
 MESH_CHUNK = 50  # frames posed at once: the posed meshes of a chunk take 8 MB
 
 
-def _mesh_frames(renderer, sequence, name, indices, size, seed, environments=None):
-    """The sequence as one anny body posed from its joints in one look (a room, or a panorama of
-    ``environments``, an EnvironmentSet), the camera on the body's head."""
-    from ego_msgs_py.transforms import apply_transform, invert_transform
-
+def mesh_body_look(seed, name, camera_positions, environments=None, **look_options):
+    """The anny body and look of sequence or chunk ``name``: one random draw per (seed, name), as
+    :func:`sequence_look` is for the capsule bodies (``environments``: an EnvironmentSet the look
+    may be set in; ``look_options`` go to :meth:`MeshLook.sample`)."""
     from .anny_body import AnnyBody  # the mesh body's, not .body's capsule shape
     from .anny_body import BodyShape as AnnyShape
     from .looks import MeshLook
 
     rng = np.random.default_rng([seed, name_seed(name)])
     body = AnnyBody(AnnyShape.sample(rng))
-    cam_to_world = sequence["cam_to_world"]
-    look = MeshLook.sample(rng, body, cam_to_world[indices, :3, 3], environments)
-    world_from_head = cam_to_world @ invert_transform(sequence["camera_from_head"])
-    world = apply_transform(cam_to_world, sequence["local"])
-    for start in range(0, len(indices), MESH_CHUNK):
-        chunk = indices[start:start + MESH_CHUNK]
-        posed = body.pose(world[chunk], world_from_head[chunk])
-        for offset, index in enumerate(chunk):
+    return body, MeshLook.sample(rng, body, camera_positions, environments, **look_options)
+
+
+def render_mesh_frames(renderer, body, look, world_joints, world_from_head, seed, name, frames, size):
+    """``body`` posed from ``world_joints`` (N, 15, 3) with its head at ``world_from_head``
+    (N, 4, 4) and drawn in ``look``, ``MESH_CHUNK`` frames posed at a time; ``frames``: the N frame
+    numbers, from which each frame's sensor noise is drawn."""
+    for start in range(0, len(frames), MESH_CHUNK):
+        posed = body.pose(world_joints[start:start + MESH_CHUNK], world_from_head[start:start + MESH_CHUNK])
+        for offset, index in enumerate(frames[start:start + MESH_CHUNK]):
             yield renderer.render(body, posed.vertices[offset], posed.joints[offset], posed.world_from_camera[offset],
                                   look, frame_rng(seed, name, index), size)
+
+
+def _mesh_frames(renderer, sequence, name, indices, size, seed, environments=None):
+    """The sequence as one anny body posed from its joints in one look (a room, or a panorama of
+    ``environments``, an EnvironmentSet), the camera on the body's head."""
+    from ego_msgs_py.transforms import apply_transform, invert_transform
+
+    cam_to_world = sequence["cam_to_world"][indices]
+    body, look = mesh_body_look(seed, name, cam_to_world[:, :3, 3], environments)
+    world_from_head = cam_to_world @ invert_transform(sequence["camera_from_head"])
+    world = apply_transform(cam_to_world, sequence["local"][indices])
+    yield from render_mesh_frames(renderer, body, look, world, world_from_head, seed, name, indices, size)
 
 
 def render_sequence(renderer, sequence, out_dir, name, size=256, every=1, max_frames=None, seed=0, keep=0,

@@ -42,8 +42,8 @@ LABEL_KEYS = ("joints_2d", "distances", "local", "visible", "in_circle", "clip",
 
 
 # A look of the train split is about 28k frames, 5.6 GB as raw pixels: as JPEG at quality 95 a
-# frame takes 18 KB rather than 196 KB (43 dB PSNR on the mesh renders, 0.4 ms to decode), so 12
-# looks take 6.1 GB, in these machines' page cache, where 6 raw looks took 33 GB.
+# frame takes a tenth of that, with no visible loss and a cheap decode, so that a cache of many
+# looks stays in the page cache (docs/estimator.md, "Training").
 IMAGE_FORMATS = ("npy", "jpeg")
 JPEG_QUALITY = 95
 
@@ -120,17 +120,13 @@ def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0
     set in, ``panorama_share`` of the looks (None: the default share;
     :meth:`~egomocap.render.looks.MeshLook.sample`)."""
     from ego_msgs_py.transforms import apply_transform, invert_transform
-    from egomocap.render.anny_body import AnnyBody, BodyShape
-    from egomocap.render.looks import MeshLook
     from egomocap.render.pose_mix import compose_chunk
-    from egomocap.render.sequences import name_seed
+    from egomocap.render.sequences import mesh_body_look, name_seed, render_mesh_frames
 
     cam_to_world = sequence["cam_to_world"][start:stop]
-    rng = np.random.default_rng([seed, name_seed(chunk_name)])
-    body = AnnyBody(BodyShape.sample(rng))
     share = {} if panorama_share is None else {"panorama_share": panorama_share}
-    look = MeshLook.sample(rng, body, cam_to_world[:, :3, 3], environment_set(environments) if environments else None,
-                           **share)
+    body, look = mesh_body_look(seed, chunk_name, cam_to_world[:, :3, 3],
+                                environment_set(environments) if environments else None, **share)
     world_joints = apply_transform(cam_to_world, sequence["local"][start:stop])
     world_from_head = cam_to_world @ invert_transform(sequence["camera_from_head"])
     # Its own generator, so that pose_mix=0 draws the same bodies and looks as before it existed.
@@ -138,10 +134,8 @@ def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0
     if pose_mix and mix_rng.random() < pose_mix:
         world_joints, world_from_head, _ = compose_chunk(mix_rng, world_joints, world_from_head,
                                                          _donor_chunks(donor_paths))
-    posed = body.pose(world_joints, world_from_head)
-    for offset, index in enumerate(range(start, stop)):
-        frame = renderer.render(body, posed.vertices[offset], posed.joints[offset], posed.world_from_camera[offset],
-                                look, frame_rng(seed, chunk_name, index), 256)
+    for frame in render_mesh_frames(renderer, body, look, world_joints, world_from_head, seed, chunk_name,
+                                    range(start, stop), 256):
         yield frame, frame.local_joints
 
 

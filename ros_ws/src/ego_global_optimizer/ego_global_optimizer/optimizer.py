@@ -88,14 +88,14 @@ class OptimizerConfig:
     global_stage: bool = True
     variable: str = "latent"          # latent | joints
     reprojection: str = "heatmap"     # heatmap | joints
-    # Descent iterations per stage and segment, and their step (``_minimise``): chosen on val for
-    # the shipped estimator, one secant step beat torch's LBFGS with its strong-Wolfe line search
-    # (the release's, 2 iterations) by 0.12 mm on the mean of the three MPJPEs, and 2 secant steps
-    # by 0.03 mm (docs/benchmark.md, "Weights"); and its result does not branch on float noise.
+    # Descent iterations per stage and segment, and their step (``_minimise``), chosen on val for
+    # the shipped estimator: one secant step does better than torch's LBFGS with its strong-Wolfe
+    # line search (the release's) and than more steps, which fit the estimates' lasting errors
+    # (docs/benchmark.md, "Weights"); and its result does not branch on float noise.
     iterations: int = 1
     line_search: str = "secant"       # secant | strong_wolfe
-    # Per stage and window in the sliding mode (sliding.py): warm-started, one goes most of the way
-    # (oracle, demo clip: Global MPJPE +2.4 % against 3) for 24 % less time per window.
+    # Per stage and window in the sliding mode (sliding.py): warm-started from the window before,
+    # one goes most of the way for a fraction of the time per window.
     sliding_iterations: int = 1
     # The sliding window's newest frame (sliding.py): held for this many frames at the window's
     # end, so that the frame given out is not the edge of the prior's window, where the VAE

@@ -48,8 +48,8 @@ class SlidingOptimizer:
 
     def __init__(self, camera, local_prior, global_prior, config=OptimizerConfig()):
         self.config = config
-        # One LBFGS step per stage and window: the segment mode's secant step would take 44 % more
-        # time per window for 0.14 mm on val (docs/benchmark.md, "Weights").
+        # One LBFGS step per stage and window: the segment mode's secant step takes a second
+        # gradient per window for next to nothing on val (docs/benchmark.md, "Weights").
         self.segment = SegmentOptimizer(camera, local_prior, global_prior,
                                         replace(config, iterations=config.sliding_iterations,
                                                 line_search="strong_wolfe"))

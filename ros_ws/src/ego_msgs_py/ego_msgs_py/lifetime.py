@@ -92,8 +92,8 @@ def start_node(module_name, args=None):
 
 def exit_process(status):
     """End the process with ``status`` at once, after flushing its output: the interpreter's own
-    teardown of torch and rclpy took 1.5-2.5 s after a clean stop on a loaded 2-core machine,
-    beyond the launcher's stop budget (egomocap.runs.graph.STOP_TIMEOUT_S) under heavier load."""
+    teardown of torch and rclpy takes seconds on a loaded machine, beyond the launcher's stop
+    budget (egomocap.runs.graph.STOP_TIMEOUT_S)."""
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(status)

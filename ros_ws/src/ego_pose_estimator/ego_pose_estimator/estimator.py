@@ -71,8 +71,8 @@ FORMATS = ("torchscript", "onnx")
 COLOURS = {"rgb": 3, "bgr": 3, "mono": 1}
 LAYOUTS = ("nchw", "nhwc")
 DISTANCE_KINDS = ("distance", "depth")
-# Off by default: with it the estimator node needs about 36 ms of CPU per frame on one thread of a
-# 2-core machine, too close to 25 fps' 40 ms (the demo skipped frames); docs/estimator.md.
+# Off by default: it doubles the network's work per frame, which leaves one thread of a 2-core
+# machine too little headroom at 25 fps (docs/estimator.md, "Flip test").
 FLIP_TEST = False
 # The peak: the mean ray gives the better pose frame by frame, but /ego/global_pose is no better
 # with it, and the optimiser's weights were chosen with the peak (docs/estimator.md, "Decoding").

@@ -363,8 +363,8 @@ def prepare_for_inference(model, fuse=True, channels_last=True, trace=False):
         if channels_last:
             example = example.contiguous(memory_format=torch.channels_last)
         with torch.no_grad(), warnings.catch_warnings():
-            # torch 2.13 marks TorchScript deprecated in favour of torch.compile, which measured
-            # only ~6 % faster here after a ~30 s compile at every start; trace + freeze still works.
+            # torch 2.13 marks TorchScript deprecated in favour of torch.compile, which compiles
+            # anew at every start for little gain on this network; trace + freeze still works.
             warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.jit")
             ready = torch.jit.freeze(torch.jit.trace(ready, example))
     return ready
