@@ -40,6 +40,7 @@ import numpy as np
 from ego_global_optimizer.rigid import MEASURE_NAMES, BoneLengthEstimator, fit_rigid, skeleton_measures
 from ego_msgs_py.bone_frames import aligned_frames, bone_frames
 from ego_msgs_py.skeleton import BONES, JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
+from egomocap.bags.reading import read_messages
 
 FORMATS = ("bvh", "csv")
 FREEZE_AFTER_S = 5.0
@@ -69,7 +70,6 @@ def recording_poses(path):
     """(stamps_s (T,), joints (T, 15, 3), orientations (T, 15, 4)) of /ego/global_pose in a
     rosbag2, in stamp order; NaN for a message without poses (no camera pose known yet)."""
     from ego_msgs_py import convert, topics
-    from egomocap.bags.reading import read_messages
 
     stamps, joints, orientations = [], [], []
     for _, msg in read_messages(path, topics.GLOBAL_POSE):

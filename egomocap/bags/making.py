@@ -26,6 +26,8 @@ import numpy as np
 from rosbags.rosbag2 import Writer
 
 from egomocap.bags.reading import BAG_VERSION, METADATA_KEY, STORAGES, _typestore
+from egomocap.data.paths import REPOSITORY, default_calibration
+from egomocap.eval.inputs import egocentric_trajectory, full_frames, rendered_crops
 from egomocap.render.sequences import DEFAULT_RENDERER
 from egomocap.synth.dataset import FPS
 
@@ -97,8 +99,6 @@ def _image_cdr(crop_image, crop, kind, stamp_ns):
 
 def _version():
     """egomocap's version and, from a git checkout, its commit."""
-    from egomocap.data.paths import REPOSITORY
-
     try:
         version = package_metadata.version("egomocap")
     except package_metadata.PackageNotFoundError:
@@ -134,9 +134,6 @@ def make_bag(mocap, out, calibration=None, max_frames=None, storage="sqlite3", i
     from ego_msgs_py import convert, topics
     from ego_msgs_py.fisheye import load_camera
     from ego_pose_estimator.estimator import load_estimator
-    from egomocap.data.paths import default_calibration
-    from egomocap.eval.inputs import egocentric_trajectory, full_frames, rendered_crops
-
     began = time.perf_counter()
     out, mocap = Path(out), Path(mocap)
     if out.exists() or out.is_symlink():

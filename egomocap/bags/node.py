@@ -6,13 +6,13 @@ import signal
 import threading
 from contextlib import contextmanager
 
+from egomocap.data.paths import FASTDDS_PROFILE
+
 
 @contextmanager
 def _ros_node(name):
     """An rclpy node in a context of its own, with no rclpy signal handlers (play and record stop
     on their own flag, between messages)."""
-    from egomocap.data.paths import FASTDDS_PROFILE
-
     # Large images need the bigger shared-memory segment; a user's own profile wins.
     os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     import rclpy

@@ -19,6 +19,8 @@ from pathlib import Path, PurePath
 import yaml
 from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin
 
+from egomocap.bags.ros1 import Ros1Bag
+
 BAG_VERSION = 9  # the rosbag2 metadata version that Jazzy writes
 STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
 
@@ -75,7 +77,6 @@ class Bag:
             raise ValueError(f"bag {self.path}: no such file or directory")
         self.made_by, self.damage, self._reader, self._scans, self._ros1 = None, None, None, [], None
         if self.path.is_file() and self.path.suffix.lower() == ".bag":
-            from egomocap.bags.ros1 import Ros1Bag
 
             self._ros1, self.storage = Ros1Bag(self.path), "ros1"
             self.topics = {name: BagTopic(name, msgtype, self._ros1.counts[name], "")

@@ -39,6 +39,7 @@ import numpy as np
 
 from ego_msgs_py.calibration_files import write_camera_info_yaml, write_kalibr_yaml
 from ego_msgs_py.lens_models import KannalaBrandtCamera
+from egomocap.bags.reading import IMAGE_TYPES, Bag, BagReadError, message_class
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 MIN_VIEWS = 8                         # views with a board that a fit needs
@@ -206,8 +207,6 @@ def _read_image(path):
 def bag_frames(bags, topic, max_views, notes):
     """(name, grey image or None, why not) of every Nth image on ``topic`` of the bags (rosbag2 or
     ROS 1), N chosen so that at most ``max_views`` are tried; appends a line saying so to ``notes``."""
-    from egomocap.bags.reading import IMAGE_TYPES, Bag
-
     with ExitStack() as stack:  # all opened, so that a missing topic is found before any detection
         opened = [stack.enter_context(Bag(path)) for path in bags]
         for bag in opened:
@@ -224,8 +223,6 @@ def bag_frames(bags, topic, max_views, notes):
 
 def _bag_frames(paths, topic, step, max_views, notes):
     from rclpy.serialization import deserialize_message
-
-    from egomocap.bags.reading import Bag, BagReadError, message_class
 
     tried = 0
     for path in paths:

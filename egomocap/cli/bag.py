@@ -9,14 +9,12 @@ from egomocap.bags.node import parse_remaps, stop_on_signals
 from egomocap.bags.playing import play_bag
 from egomocap.bags.reading import STORAGES, bag_info
 from egomocap.bags.recording import record_bag
-from egomocap.cli.options import add_calibration_option, add_model_option
+from egomocap.cli.options import add_calibration_option, add_environments_option, add_model_option, environments_option
 from egomocap.render.sequences import DEFAULT_RENDERER, RENDERERS
 from egomocap.synth.dataset import FPS
 
 
 def add_bag_commands(commands):
-    from egomocap.cli.options import add_environments_option
-
     bag = commands.add_parser("bag", help="make a demo bag from mocap; play a bag into the graph; record topics")
     actions = bag.add_subparsers(dest="bag_command", required=True, metavar="ACTION")
 
@@ -79,7 +77,6 @@ def _run_make(args):
         if not args.seconds > 0:
             raise ValueError(f"--seconds must be positive (got {args.seconds})")
         max_frames = max(1, int(round(args.seconds * FPS)))
-    from egomocap.cli.options import environments_option
 
     print(make_bag(args.mocap, args.out, args.calibration, max_frames, args.storage, args.images, args.seed,
                    args.model, args.renderer, environments_option(args.environments, args.renderer)).line())

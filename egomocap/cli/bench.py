@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 from egomocap.cli.options import add_calibration_option
+from egomocap.data.paths import default_calibration
 from egomocap.runs.bench import run_bench
 
 
@@ -19,8 +20,6 @@ def add_bench_command(commands):
 
 
 def _run_bench(args):
-    from egomocap.data.paths import default_calibration
-
     if args.latency_runs < 1:
         raise ValueError(f"--latency-runs must be at least 1 (got {args.latency_runs})")
     if args.compare_model:

@@ -1,4 +1,5 @@
 """`egomocap calibrate`: a fisheye calibration from views of a chessboard (docs/cameras.md)."""
+from egomocap.camera.calibrate import Board, calibrate
 
 
 def add_calibrate_command(commands):
@@ -16,7 +17,5 @@ def add_calibrate_command(commands):
 
 
 def _run_calibrate(args):
-    from egomocap.camera.calibrate import Board, calibrate
-
     report = calibrate(args.inputs, Board.parse(args.board, args.square), args.out, topic=args.topic)
     print("\n".join(report.lines()))

@@ -2,6 +2,8 @@
 
 import json
 
+from egomocap.camera.calibration_check import calibration_figures, write_calibration_check
+
 
 def add_calibration_command(commands):
     parser = commands.add_parser(
@@ -15,7 +17,6 @@ def add_calibration_command(commands):
 
 def _run_calibration(args):
     from ego_msgs_py.calibration_files import load_camera
-    from egomocap.camera.calibration_check import calibration_figures, write_calibration_check
 
     if (args.image is None) != (args.out is None):
         raise ValueError("--image FRAME and --out PNG go together")

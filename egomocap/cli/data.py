@@ -5,11 +5,10 @@ from pathlib import Path
 
 from egomocap.data.fetch import fetch
 from egomocap.data.manifest import DEFAULT_MIRROR, load_manifest
+from egomocap.data.paths import REPOSITORY_DATA, full_data, full_data_candidates, user_data_folder
 
 
 def add_data_commands(commands):
-    from egomocap.data.paths import user_data_folder
-
     parser = commands.add_parser("data", help="the data sets: where they are, and download the full one")
     data = parser.add_subparsers(dest="data_command", required=True, metavar="SUBCOMMAND")
     get = data.add_parser("fetch", help="download the full development data set from its public sources (sha256-checked, "
@@ -25,8 +24,6 @@ def add_data_commands(commands):
 
 
 def _run_fetch(args):
-    from egomocap.data.paths import full_data_candidates, user_data_folder
-
     into = Path(args.into) if args.into else user_data_folder()
     downloaded, kept = fetch(into, args.sets, args.mirror)
     print(f"data fetch: {into}: {downloaded} files downloaded, {kept} already there, all sha256-checked")
@@ -35,8 +32,6 @@ def _run_fetch(args):
 
 
 def _run_info(args):
-    from egomocap.data.paths import REPOSITORY_DATA, full_data, full_data_candidates
-
     print(f"repository data: {REPOSITORY_DATA} (data/README.md)")
     found = full_data(must_exist=False)
     searched = ", ".join(map(str, full_data_candidates()))

@@ -5,6 +5,8 @@ import sys
 from pathlib import Path
 
 from egomocap.cli.options import add_calibration_option
+from egomocap.mocap.automap import map_as_yaml
+from egomocap.mocap.load import find_joint_map, read_motion
 from egomocap.synth.dataset import DEFAULT_MOCAP, build_dataset, default_mocap, summary_table
 from egomocap.synth.headcam import HeadCamera
 from egomocap.synth.slam_sim import SlamNoise
@@ -36,9 +38,6 @@ def add_dataset_command(commands):
 def print_map(path, out_dir=".", rig=None, map_file=None):
     """The map :func:`~egomocap.mocap.load.find_joint_map` finds for one file as a map file's
     text, written to ``out_dir/<file stem>_joint_map.yaml``; returns (text, written path)."""
-    from egomocap.mocap.automap import map_as_yaml
-    from egomocap.mocap.load import find_joint_map, read_motion
-
     motion = read_motion(path)
     joint_map, _, notes = find_joint_map(motion, path, rig, map_file)
     text = map_as_yaml(joint_map, notes)

@@ -6,14 +6,13 @@ from pathlib import Path
 
 from ego_pose_estimator.estimator import DECODING, FLIP_TEST
 from ego_pose_estimator.network import DECODINGS
-from egomocap.cli.options import add_calibration_option, add_model_option
+from egomocap.cli.options import add_calibration_option, add_environments_option, add_model_option, environments_option
+from egomocap.data.paths import EGOWHOLEMOCAP_CALIBRATION, default_calibration
 from egomocap.eval.estimator_report import estimator_report
 from egomocap.render.sequences import DEFAULT_RENDERER, RENDERERS
 
 
 def add_estimator_report_command(commands):
-    from egomocap.cli.options import add_environments_option
-
     parser = commands.add_parser("estimator-report",
                                  help="an estimator's validation figures and pictures on renders of the val split")
     parser.add_argument("--data", required=True, help="folder written by `egomocap dataset`")
@@ -36,9 +35,6 @@ def add_estimator_report_command(commands):
 
 
 def _run_estimator_report(args):
-    from egomocap.cli.options import environments_option
-    from egomocap.data.paths import EGOWHOLEMOCAP_CALIBRATION, default_calibration
-
     calibrations = args.calibration or [default_calibration(), EGOWHOLEMOCAP_CALIBRATION]
     for calibration in calibrations:
         if not Path(calibration).is_file():

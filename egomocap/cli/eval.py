@@ -9,18 +9,18 @@ from pathlib import Path
 
 from ego_pose_estimator.estimator import DECODING, FLIP_TEST
 from ego_pose_estimator.network import DECODINGS
-from egomocap.cli.options import add_calibration_option
+from egomocap.cli.options import add_calibration_option, add_environments_option, environments_option
+from egomocap.data.paths import default_calibration
 from egomocap.eval.benchmark import ClipEvaluator, build_report, write_outputs
 from egomocap.eval.inputs import cached_estimator, select_clips
 from egomocap.eval.methods import METHODS, default_settings, settings_from_dict
 from egomocap.eval.tune import tune
+from egomocap.render.environment import environment_set
 from egomocap.render.sequences import DEFAULT_RENDERER, RENDERERS
 from egomocap.synth.dataset import SPLITS
 
 
 def add_eval_commands(commands):
-    from egomocap.cli.options import add_environments_option
-
     for name in ("eval", "tune"):
         helps = {"eval": "the offline benchmark: baselines, ours and ablations -> REPORT.json (+ .md, plots)",
                  "tune": "choose the optimiser's weights on the val split -> settings JSON"}
@@ -64,9 +64,6 @@ def add_eval_commands(commands):
 
 
 def _common(args):
-    from egomocap.cli.options import environments_option
-    from egomocap.data.paths import default_calibration
-
     calibration = args.calibration or default_calibration()
     if not Path(calibration).is_file():
         raise ValueError(f"calibration {calibration}: no such file")
@@ -83,7 +80,6 @@ def _common(args):
         raise ValueError("--environments are drawn by the mesh renderer; pass --environments none with "
                          "--renderer capsules")
     if args.environments:
-        from egomocap.render.environment import environment_set
 
         environment_set(str(args.environments))  # a bad folder stops here, before any worker starts
     return calibration, select_clips(args.mocap, args.split), args.split

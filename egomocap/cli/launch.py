@@ -7,6 +7,7 @@ import sys
 import threading
 
 from egomocap.cli.options import add_calibration_option
+from egomocap.data.paths import FASTDDS_PROFILE
 from egomocap.runs.graph import NodeGraph, input_parameters, parse_overrides
 
 
@@ -27,8 +28,6 @@ def add_launch_command(commands):
 
 
 def _run_launch(args):
-    from egomocap.data.paths import FASTDDS_PROFILE
-
     env = dict(os.environ)
     # Loopback discovery and the shared-memory profile unless the user chose otherwise.
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

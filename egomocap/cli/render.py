@@ -5,7 +5,8 @@ import argparse
 import time
 from pathlib import Path
 
-from egomocap.cli.options import add_calibration_option
+from egomocap.cli.options import add_calibration_option, add_environments_option, environments_option
+from egomocap.render.environment import environment_set
 from egomocap.render.renderer import FisheyeRenderer, contact_sheet, heatmap_sheet
 from egomocap.render.sequences import load_sequence, render_sequence, sequence_files
 
@@ -22,8 +23,6 @@ def _positive_int(text):
 
 def add_render_command(subparsers):
     """Add the ``render`` subcommand to an argparse subparsers object (its ``run`` is set)."""
-    from egomocap.cli.options import add_environments_option
-
     parser = subparsers.add_parser(
         "render", help="fisheye images + ground-truth heatmaps from egocentric sequences")
     parser.add_argument("--sequences", nargs="+", required=True, metavar="DIR_OR_NPZ",
@@ -48,14 +47,12 @@ def add_render_command(subparsers):
 
 
 def run_render(args):
-    from egomocap.cli.options import environments_option
-    from egomocap.render.environment import environment_set
-
     files = sequence_files(args.sequences)
     environments = environments_option(args.environments, args.renderer)
     if environments and args.renderer != "mesh":
         raise ValueError("--environments are drawn by the mesh renderer: pass --renderer mesh")
     if args.renderer == "mesh":
+        # numba, of the render extra: loaded only when meshes are drawn
         from egomocap.render.mesh_renderer import MeshRenderer
 
         renderer = MeshRenderer.from_file(args.calibration)

@@ -8,7 +8,9 @@ import json
 from pathlib import Path
 
 from egomocap.cli.options import add_calibration_option, add_environments_option, environments_option
+from egomocap.data.paths import default_calibration
 from egomocap.render.sequences import RENDERERS
+from egomocap.train.estimator import train_estimator
 from egomocap.train.options import PRECISIONS, TrainingOptions
 from egomocap.train.renders import IMAGE_FORMATS
 
@@ -107,9 +109,6 @@ def training_options(args):
 
 
 def _run_train_estimator(args):
-    from egomocap.data.paths import default_calibration
-    from egomocap.train.estimator import train_estimator
-
     options = training_options(args)
     metadata = train_estimator(args.data, args.calibration or default_calibration(), args.out, args.cache, options,
                                resume=args.resume, checkpoint=args.checkpoint)

@@ -12,6 +12,8 @@ Two sets, found without any variable:
 import os
 from pathlib import Path
 
+from egomocap.data.manifest import fetched_everything
+
 REPOSITORY = Path(__file__).resolve().parents[2]
 REPOSITORY_DATA = REPOSITORY / "data"
 
@@ -39,8 +41,6 @@ def _holds_full_data(folder):
     """A given or shared folder counts when it has the mocap; the user data folder only once a
     fetch of every set has finished there."""
     if folder == user_data_folder() and not os.environ.get("EGOMOCAP_SHARED_DATA"):
-        from egomocap.data.manifest import fetched_everything
-
         return fetched_everything(folder)
     return (folder / "mocap").is_dir()
 

@@ -33,6 +33,8 @@ from ego_pose_estimator.estimator import DECODING, FLIP_TEST
 from egomocap.eval.inputs import ClipJob, _check_renderer, estimator_error
 from egomocap.eval.methods import Priors, clip_metrics, run_method
 from egomocap.eval.metrics import GLOBAL_WINDOW, globally_aligned
+from egomocap.eval.plots import error_over_time, trajectory_with_skeletons
+from egomocap.render.environment import environment_set
 from egomocap.render.sequences import DEFAULT_RENDERER
 from egomocap.synth.dataset import FPS
 
@@ -140,8 +142,6 @@ def aggregate(results, methods):
 
 def build_report(results, methods, calibration, estimator, settings, seed, slam_scale=1.0, renderer=DEFAULT_RENDERER,
                  flip_test=FLIP_TEST, decoding=DECODING, environments=None):
-    from egomocap.render.environment import environment_set
-
     table = aggregate(results, methods)
     segment_ms = [ms for r in results for ms in r["timings"].get("ours", [])]
     report = {
@@ -231,8 +231,6 @@ def per_frame_errors(prediction, gt):
 
 
 def write_outputs(report, results, out, save_predictions=None):
-    from egomocap.eval.plots import error_over_time, trajectory_with_skeletons
-
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2))

@@ -32,6 +32,7 @@ import numpy as np
 
 from ego_msgs_py.skeleton import DRAW_EDGES
 from ego_pose_estimator.estimator import DECODING, FLIP_TEST, PoseEstimator, load_estimator
+from egomocap.render.environment import environment_set
 from egomocap.render.sequences import DEFAULT_RENDERER
 from egomocap.train.renders import RenderCache, build_cache
 from egomocap.train.validation import predict, validation_figures
@@ -113,8 +114,6 @@ def environment_figures(model, dataset, calibrations, environments, cache_dir, j
     """The figures of ``model`` on the val split with every frame set in a panorama of the folder
     ``environments``, per calibration: {"name", "record", "figures": {calibration: figures},
     "first": (the first calibration's cache, its predicted pixels)}."""
-    from egomocap.render.environment import environment_set
-
     environments = Path(environments)
     name, figures, first = environments.name, {}, None
     for calibration in calibrations:

@@ -10,7 +10,12 @@ import numpy as np
 from ego_global_optimizer.priors import WINDOW
 from ego_pose_estimator.estimator import DECODING, FLIP_TEST
 from egomocap.eval.metrics import error_persistence
-from egomocap.render.sequences import DEFAULT_RENDERER, RENDERERS
+from egomocap.eval.oracle import oracle_estimates, sequence_visibility
+from egomocap.mocap.load import find_mocap_files
+from egomocap.render import FisheyeRenderer
+from egomocap.render.anny_body import AnnyBody, BodyShape, PosedBody
+from egomocap.render.environment import environment_set
+from egomocap.render.sequences import DEFAULT_RENDERER, RENDERERS, frame_rng, name_seed, sequence_look
 from egomocap.synth.dataset import FPS, SPLITS, egocentric_clip, slam_seed, split_of
 from egomocap.synth.headcam import HeadCamera
 from egomocap.synth.slam_sim import SlamNoise, simulate_slam
@@ -31,8 +36,6 @@ class ClipInputs:
 
 def select_clips(mocap_paths, split="all"):
     """Mocap files under ``mocap_paths`` whose performer belongs to ``split`` (or all)."""
-    from egomocap.mocap.load import find_mocap_files
-
     if split not in SPLITS + ("all",):
         raise ValueError(f"split must be one of {', '.join(SPLITS + ('all',))} (got {split!r})")
     files = find_mocap_files(mocap_paths)
@@ -67,8 +70,6 @@ class MeshClip:
     posed_body: object         # egomocap.render.anny_body.PosedBody of all T frames
 
     def posed(self, start, stop):
-        from egomocap.render.anny_body import PosedBody
-
         p = self.posed_body
         return PosedBody(p.vertices[start:stop], p.joints[start:stop], p.world_from_camera[start:stop])
 
@@ -102,10 +103,9 @@ def drawn_as_mesh(trajectory, seed=0, slam_noise=SlamNoise(), environments=None)
     the truth becomes the drawn body's joints and the camera on its head, and the SLAM is
     simulated from that camera."""
     from ego_msgs_py.transforms import apply_transform, invert_transform
-    from egomocap.render.anny_body import AnnyBody, BodyShape, PosedBody
-    from egomocap.render.environment import environment_set
+
+    # numba, of the render extra: loaded only when meshes are drawn
     from egomocap.render.looks import MeshLook
-    from egomocap.render.sequences import name_seed
 
     name, mocap = trajectory.name, trajectory.gt_global
     body = AnnyBody(BodyShape.sample(np.random.default_rng([seed, name_seed(name), 0])))
@@ -130,9 +130,6 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
     (``flip_test``, ``decoding``: a network estimator's, :class:`~ego_pose_estimator.estimator.PoseEstimator`).
     The oracle's heatmaps are on the heatmap camera's grid, as a network's are whatever ``calibration``."""
     from ego_msgs_py.crop import heatmap_camera
-    from egomocap.eval.oracle import oracle_estimates, sequence_visibility
-    from egomocap.render import FisheyeRenderer
-
     _check_renderer(renderer)
     clip = egocentric_trajectory(path, seed, slam_noise, max_frames, renderer="capsules")  # the mocap's skeleton
     clip_split = split_of(clip.subject)
@@ -184,9 +181,6 @@ def rendered_crops(camera, crop, clip, seed=0, batch=16):
         for start, frames in _mesh_frames(camera, crop, clip, seed, batch):
             yield start, np.stack([frame.image for frame in frames])
         return
-    from egomocap.render import FisheyeRenderer
-    from egomocap.render.sequences import frame_rng, sequence_look
-
     renderer = FisheyeRenderer(camera, crop=crop)
     local, cam_to_world, name = clip.local, clip.cam_to_world, clip.name
     shape, appearance = sequence_look(seed, name, cam_to_world)
@@ -216,8 +210,8 @@ def full_frames(camera, clip, seed=0, batch=16):
 def _mesh_frames(camera, crop, clip, seed, batch, size=None):
     """(first frame index, [RenderedFrame]) of a mesh clip, ``batch`` frames posed at a time, at
     the crop's input size (or ``size``: "full")."""
+    # numba, of the render extra: loaded only when meshes are drawn
     from egomocap.render.mesh_renderer import MeshRenderer
-    from egomocap.render.sequences import frame_rng
 
     renderer = MeshRenderer(camera, crop=crop)
     mesh = clip.mesh

@@ -125,6 +125,7 @@ def _drop_intermediate_files(folder):
 def build_model_cache():
     """Build the body model into its cache folder and compile the rasteriser (``make install``);
     returns the folder."""
+    # numba, of the render extra: loaded only when meshes are drawn
     from .raster import cover, rasterise, vertex_normals
 
     load_model()

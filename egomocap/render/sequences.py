@@ -22,6 +22,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from egomocap.render.anny_body import AnnyBody
+from egomocap.render.anny_body import BodyShape as AnnyShape
+
 from .body import BodyShape
 from .scene import Appearance
 
@@ -118,8 +121,7 @@ def mesh_body_look(seed, name, camera_positions, environments=None, **look_optio
     """The anny body and look of sequence or chunk ``name``: one random draw per (seed, name), as
     :func:`sequence_look` is for the capsule bodies (``environments``: an EnvironmentSet the look
     may be set in; ``look_options`` go to :meth:`MeshLook.sample`)."""
-    from .anny_body import AnnyBody  # the mesh body's, not .body's capsule shape
-    from .anny_body import BodyShape as AnnyShape
+    # numba, of the render extra: loaded only when meshes are drawn
     from .looks import MeshLook
 
     rng = np.random.default_rng([seed, name_seed(name)])
@@ -156,6 +158,7 @@ def render_sequence(renderer, sequence, out_dir, name, size=256, every=1, max_fr
     ``out_dir`` (PNGs + labels.npz) with ``renderer`` (a FisheyeRenderer's capsules or a
     MeshRenderer's anny body, in a panorama of ``environments`` or a room); returns the number of
     frames written and ``keep`` of the rendered frames, evenly spaced (for pictures)."""
+    # numba, of the render extra: loaded only when meshes are drawn
     from .mesh_renderer import MeshRenderer
 
     out_dir = Path(out_dir)

@@ -27,6 +27,15 @@ import torch
 
 import ego_global_optimizer
 from ego_global_optimizer.priors import load_prior
+from egomocap.bags.making import make_bag
+from egomocap.data.paths import EGOWHOLEMOCAP_CALIBRATION, REPOSITORY_DATA
+from egomocap.eval.inputs import prepare_clip
+from egomocap.eval.methods import Priors
+from egomocap.render import benchmark_renderer
+from egomocap.runs.demo import DEMO_CLIP
+from egomocap.runs.live import latency_figures, live_results, live_run
+from egomocap.runs.ros_env import claim_domain_id, localhost_environment
+from egomocap.synth.dataset import build_dataset
 
 SHIPPED_LOCAL_PRIOR = Path(ego_global_optimizer.__file__).parent / "models" / "local_prior.pt"
 
@@ -75,10 +84,6 @@ def optimizer_segment_ms(calibration, mocap=None, passes=3, threads=2):
 
     from ego_global_optimizer.optimizer import OptimizerConfig, optimize_sequence
     from ego_global_optimizer.priors import PAPER_CONV, MotionPrior
-    from egomocap.data.paths import REPOSITORY_DATA
-    from egomocap.eval.inputs import prepare_clip
-    from egomocap.eval.methods import Priors
-
     torch.set_num_threads(threads)
     from ego_msgs_py.fisheye import load_camera
 
@@ -136,7 +141,6 @@ def input_remap_figures(repeats=200, threads=2):
     from ego_msgs_py.crop import MO2CAP2_CROP, heatmap_camera
     from ego_msgs_py.fisheye import load_camera
     from ego_pose_estimator.camera_remap import InputRemap
-    from egomocap.data.paths import EGOWHOLEMOCAP_CALIBRATION
 
     camera = load_camera(EGOWHOLEMOCAP_CALIBRATION)
     began = time.perf_counter()
@@ -220,12 +224,6 @@ def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
     import tempfile
 
     from ego_global_optimizer.node import DEFAULT_PARAMETERS
-    from egomocap.bags.making import make_bag
-    from egomocap.data.paths import REPOSITORY_DATA
-    from egomocap.runs.demo import DEMO_CLIP
-    from egomocap.runs.live import latency_figures, live_results, live_run
-    from egomocap.runs.ros_env import claim_domain_id, localhost_environment
-
     per_run, dropped = {mode: [] for mode in LATENCY_MODES}, dict.fromkeys(LATENCY_MODES, 0)
     cpu = {mode: [] for mode in LATENCY_MODES}
     with tempfile.TemporaryDirectory() as folder:
@@ -269,9 +267,8 @@ def mesh_renderer_figures(calibration, repeats=3):
     25 frames of the repository's walk 007_01 as training renders them, everything included."""
     import tempfile
 
-    from egomocap.data.paths import REPOSITORY_DATA
+    # numba, of the render extra: loaded only when meshes are drawn
     from egomocap.render.mesh_renderer import benchmark_mesh_renderer
-    from egomocap.synth.dataset import build_dataset
 
     with tempfile.TemporaryDirectory() as folder:
         walk = REPOSITORY_DATA / "mocap" / "cmu_bvh_iclone" / "subjects" / "007" / "007_01.bvh"
@@ -281,8 +278,6 @@ def mesh_renderer_figures(calibration, repeats=3):
 
 
 def run_bench(calibration, repeats=9, latency_runs=3, compare_model=None):
-    from egomocap.render import benchmark_renderer
-
     capsules = benchmark_renderer(calibration, sizes=(256,), repeats=repeats)
     return {
         **estimator_figures(calibration, repeats, compare_model=compare_model),

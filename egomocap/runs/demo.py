@@ -26,7 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from ego_msgs_py import topics
+from egomocap.bags.export import recording_poses, rigidity_figures, write_bvh
+from egomocap.bags.making import make_bag
+from egomocap.data.paths import REPOSITORY_DATA, default_calibration
+from egomocap.eval.plots import trajectory_with_skeletons
 from egomocap.runs.live import latency_figures, live_results, live_run, topic_latency_ms
+from egomocap.runs.ros_env import claim_domain_id, localhost_environment
 from egomocap.synth.dataset import FPS
 
 DEMO_CLIP = Path("mocap") / "cmu_asfamc" / "subjects" / "02" / "02_10.amc"  # in the repository data
@@ -73,12 +78,6 @@ def summary_table(summary):
 
 
 def run_demo(out, mocap=None, calibration=None, seconds=DEMO_SECONDS, progress=print):
-    from egomocap.bags.export import recording_poses, rigidity_figures, write_bvh
-    from egomocap.bags.making import make_bag
-    from egomocap.data.paths import REPOSITORY_DATA, default_calibration
-    from egomocap.eval.plots import trajectory_with_skeletons
-    from egomocap.runs.ros_env import claim_domain_id, localhost_environment
-
     out = Path(out)
     mocap = Path(mocap) if mocap else REPOSITORY_DATA / DEMO_CLIP
     calibration = Path(calibration) if calibration else default_calibration()

@@ -13,6 +13,10 @@ import numpy as np
 
 from ego_msgs_py import topics
 from ego_msgs_py.lifetime import child_environment
+from egomocap.bags.reading import read_messages, received_times
+from egomocap.eval.metrics import pose_metrics
+from egomocap.runs.graph import NodeGraph, input_parameters
+from egomocap.runs.graph_probe import GraphProbe
 from egomocap.synth.dataset import FPS
 
 RECORDED_TOPICS = (topics.GLOBAL_POSE, topics.GLOBAL_POSE_REFINED, topics.LOCAL_POSE_OPTIMIZED, topics.GLOBAL_JOINTS,
@@ -57,9 +61,6 @@ def live_run(bags, out_dir, calibration, env, rate=1.0, optimizer_parameters=Non
     from geometry_msgs.msg import PoseArray
 
     from ego_global_optimizer.node import DEFAULT_PARAMETERS
-    from egomocap.runs.graph import NodeGraph, input_parameters
-    from egomocap.runs.graph_probe import GraphProbe
-
     out_dir = Path(out_dir)
     recording = out_dir / "recording"
     sliding = (optimizer_parameters or {}).get("latency_mode", DEFAULT_PARAMETERS["latency_mode"]) == "sliding"
@@ -143,9 +144,6 @@ class LiveResults:
 def live_results(bag, recording):
     """What the recording says about the run on ``bag``: per-frame poses, metrics, latency."""
     from ego_msgs_py import convert
-    from egomocap.bags.reading import read_messages
-    from egomocap.eval.metrics import pose_metrics
-
     def stamp_ns(msg):
         return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
@@ -168,8 +166,6 @@ def live_results(bag, recording):
 
 def topic_latency_ms(recording, topic):
     """Per frame with both received: its message on ``topic`` received minus its image received (ms)."""
-    from egomocap.bags.reading import received_times
-
     images, outputs = received_times(recording, topics.IMAGE_COMPRESSED), received_times(recording, topic)
     return np.array([(outputs[s] - images[s]) / 1e6 for s in images if s in outputs])
 

@@ -21,8 +21,13 @@ import numpy as np
 
 from ego_msgs_py import topics
 from ego_msgs_py.lifetime import child_environment
+from egomocap.bags.making import make_bag
+from egomocap.data.paths import REPOSITORY_DATA, default_calibration
 from egomocap.runs.demo import DEMO_CLIP, DEMO_SECONDS
+from egomocap.runs.graph import NodeGraph, input_parameters
+from egomocap.runs.graph_probe import GraphProbe
 from egomocap.runs.live import SETTLE_TIMEOUT_S, egomocap_command
+from egomocap.runs.ros_env import claim_domain_id, localhost_environment
 from egomocap.synth.dataset import FPS
 
 RSS_PERIOD_S = 5.0
@@ -46,8 +51,6 @@ def soak_probe(env):
     from geometry_msgs.msg import PoseArray
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import CompressedImage
-
-    from egomocap.runs.graph_probe import GraphProbe
 
     probe = GraphProbe(env, "egomocap_soak")
     probe.watch(CompressedImage, topics.IMAGE_COMPRESSED, topics.IMAGE_DEPTH * 20)
@@ -89,10 +92,6 @@ def estimator_skipped(probe):
 
 
 def run_soak(minutes, out, calibration=None, mocap=None, seconds=DEMO_SECONDS, max_replays=None, progress=print):
-    from egomocap.bags.making import make_bag
-    from egomocap.data.paths import REPOSITORY_DATA, default_calibration
-    from egomocap.runs.ros_env import claim_domain_id, localhost_environment
-
     if not minutes > 0:
         raise ValueError(f"--minutes must be positive (got {minutes})")
     if max_replays is not None and max_replays < 1:
@@ -120,8 +119,6 @@ def run_soak(minutes, out, calibration=None, mocap=None, seconds=DEMO_SECONDS, m
 
 def _soak(bag, out, calibration, env, minutes, max_replays, progress):
     """The replays, the estimator's final count of skipped frames, and the memory samples."""
-    from egomocap.runs.graph import NodeGraph, input_parameters
-
     replays = []
     with soak_probe(env) as probe:
         with NodeGraph(calibration, out / "logs", parameters={"ego_pose_estimator": input_parameters("compressed")},

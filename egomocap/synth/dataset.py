@@ -31,6 +31,10 @@ import numpy as np
 
 from ego_msgs_py.fisheye import load_camera
 from ego_msgs_py.transforms import align, apply_transform
+from egomocap.data.paths import full_data
+from egomocap.mocap.clip import MocapError
+from egomocap.mocap.load import find_mocap_files, load_clip
+from egomocap.mocap.rigs import set_override
 from egomocap.synth.headcam import HeadCamera, egocentric_views
 from egomocap.synth.slam_sim import SlamNoise, simulate_slam, write_tum
 
@@ -64,8 +68,6 @@ def split_of(subject):
 
 def default_mocap():
     """The folders of :data:`DEFAULT_MOCAP` in the full data set (ValueError when it is absent)."""
-    from egomocap.data.paths import full_data
-
     root = full_data()
     return [root / folder for folder in DEFAULT_MOCAP]
 
@@ -106,8 +108,6 @@ def slam_errors_mm(local, global_joints, cam_to_world, slam, window=100):
 
 def egocentric_clip(path, camera=HeadCamera(), rig=None, map_file=None):
     """One mocap file -> (clip in its normalised world, local (T, 15, 3), cam_to_world (T, 4, 4)) at 25 fps."""
-    from egomocap.mocap.load import load_clip
-
     clip = normalise_world(load_clip(path, rig=rig, map_file=map_file, fps=FPS))
     local, cam_to_world = egocentric_views(clip, camera)
     return clip, local, cam_to_world
@@ -119,10 +119,6 @@ def build_dataset(mocap_paths, out_dir, camera=HeadCamera(), calibration=None, n
     returns the manifest (also written). ``skip_unknown``: a file that cannot be converted (a rig
     neither a built-in nor the automatic map fits, a damaged file) is listed under ``skipped``
     with the reason instead of stopping the batch."""
-    from egomocap.mocap.clip import MocapError
-    from egomocap.mocap.load import find_mocap_files
-    from egomocap.mocap.rigs import set_override
-
     out_dir = Path(out_dir)
     files = find_mocap_files(mocap_paths)
     if not files:

@@ -34,8 +34,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from egomocap.render import FisheyeRenderer
 from egomocap.render.environment import environment_set
-from egomocap.render.sequences import DEFAULT_RENDERER, RENDERERS, frame_rng, load_sequence, sequence_look
+from egomocap.render.pose_mix import compose_chunk
+from egomocap.render.sequences import (
+    DEFAULT_RENDERER,
+    RENDERERS,
+    frame_rng,
+    load_sequence,
+    mesh_body_look,
+    name_seed,
+    render_mesh_frames,
+    sequence_look,
+)
 
 CACHE_VERSION = 2
 LABEL_KEYS = ("joints_2d", "distances", "local", "visible", "in_circle", "clip", "frame")
@@ -77,9 +88,10 @@ _RENDERERS = {}
 def _renderer(kind, calibration):
     if (kind, calibration) not in _RENDERERS:
         if kind == "mesh":
+            # numba, of the render extra: loaded only when meshes are drawn
             from egomocap.render.mesh_renderer import MeshRenderer as renderer_class
         else:
-            from egomocap.render import FisheyeRenderer as renderer_class
+            renderer_class = FisheyeRenderer
         _RENDERERS[kind, calibration] = renderer_class.from_file(calibration)
     return _RENDERERS[kind, calibration]
 
@@ -120,9 +132,6 @@ def _mesh_frames(renderer, sequence, chunk_name, start, stop, seed, pose_mix=0.0
     set in, ``panorama_share`` of the looks (None: the default share;
     :meth:`~egomocap.render.looks.MeshLook.sample`)."""
     from ego_msgs_py.transforms import apply_transform, invert_transform
-    from egomocap.render.pose_mix import compose_chunk
-    from egomocap.render.sequences import mesh_body_look, name_seed, render_mesh_frames
-
     cam_to_world = sequence["cam_to_world"][start:stop]
     share = {} if panorama_share is None else {"panorama_share": panorama_share}
     body, look = mesh_body_look(seed, chunk_name, cam_to_world[:, :3, 3],
