@@ -5,6 +5,7 @@ fields) where given, and from the options on the command line, which win over th
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 from egomocap.cli.options import add_calibration_option, add_environments_option, environments_option
@@ -74,23 +75,20 @@ def add_train_estimator_command(commands):
     parser.set_defaults(run=_run_train_estimator)
 
 
-def _check_given(args):
-    """The options given on the command line, named as the user wrote them when they are wrong."""
-    for name in ("steps", "batch", "looks", "val_every", "threads", "jobs"):
-        if getattr(args, name) is not None and getattr(args, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
-    for name in ("partial_crops", "occluders", "pose_mix"):
-        if getattr(args, name) is not None and not 0.0 <= getattr(args, name) <= 1.0:
-            raise ValueError(f"--{name.replace('_', '-')} must be between 0 and 1")
-    if args.joint_weight is not None and args.joint_weight < 0.0:
-        raise ValueError("--joint-weight must not be negative")
-    if (args.max_zoom is not None and not 0.0 <= args.max_zoom < 1.0) or (args.max_shift_px or 0.0) < 0.0:
-        raise ValueError("--max-zoom must be in [0, 1) and --max-shift not negative")
+FLAGS = {"max_shift_px": "--max-shift"}  # the fields whose option is not their name with dashes
+
+
+def _as_flags(error):
+    """A TrainingOptions error with each field named as the command line's option."""
+    text = str(error)
+    for field in dataclasses.fields(TrainingOptions):
+        flag = FLAGS.get(field.name, "--" + field.name.replace("_", "-"))
+        text = re.sub(rf"\b{field.name}\b", flag, text)
+    return text
 
 
 def training_options(args):
     """:class:`TrainingOptions` of the recipe (if any) with the command line's options on top."""
-    _check_given(args)
     given = {field.name: getattr(args, field.name) for field in dataclasses.fields(TrainingOptions)
              if getattr(args, field.name, None) is not None}
     if args.config:
@@ -100,7 +98,13 @@ def training_options(args):
             raise ValueError(f"--config is not valid JSON ({err.msg})") from None
         if not isinstance(given["config"], dict):
             raise ValueError("--config must be a JSON object")
-    options = TrainingOptions.from_recipe(args.recipe, **given) if args.recipe else TrainingOptions(**given)
+    if args.recipe:
+        options = TrainingOptions.from_recipe(args.recipe, **given)
+    else:
+        try:
+            options = TrainingOptions(**given)
+        except ValueError as err:
+            raise ValueError(_as_flags(err)) from None
     # --environments none, or the default (the shared panoramas for the mesh renderer), unless the recipe names a set
     if args.environments is not None or not (args.recipe and options.environments):
         folder = environments_option(args.environments, options.renderer)

@@ -28,6 +28,11 @@ from egomocap.render.anny_body import BodyShape as AnnyShape
 from .body import BodyShape
 from .scene import Appearance
 
+# "mesh": anny bodies, render/mesh_renderer.py, whose labels are the drawn body's own joints: what
+# the shipped estimator is trained and judged on. "capsules": render/renderer.py, the mocap's own
+# skeleton drawn, kept where the truth must be the mocap's joints exactly (the oracle's tests).
+RENDERERS = ("capsules", "mesh")
+DEFAULT_RENDERER = "mesh"
 SEQUENCE_KEYS = {"local": ("T", 15, 3), "cam_to_world": ("T", 4, 4), "camera_from_head": (4, 4), "fps": ()}
 
 
@@ -190,10 +195,3 @@ def render_sequence(renderer, sequence, out_dir, name, size=256, every=1, max_fr
              image_size=np.array([width, height]))
     return len(indices), frames
 
-
-# "mesh": anny bodies, render/mesh_renderer.py, whose labels are the drawn body's own joints: what
-# the shipped estimator is trained and judged on. "capsules": render/renderer.py, the mocap's own
-# skeleton drawn, kept where the truth must be the mocap's joints exactly (the oracle's tests) and
-# to reproduce the first, capsule-trained estimator (git history).
-RENDERERS = ("capsules", "mesh")
-DEFAULT_RENDERER = "mesh"

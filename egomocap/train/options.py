@@ -46,14 +46,15 @@ class TrainingOptions:
     def __post_init__(self):
         for name in ("steps", "batch", "looks", "val_every", "val_stride", "checkpoint_every", "threads", "jobs"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"{name} must be a whole number of at least 1 (got {getattr(self, name)!r})")
+                raise ValueError(f"{name} must be at least 1 (got {getattr(self, name)!r})")
         for name in ("partial_crops", "occluders", "pose_mix"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be between 0 and 1 (got {getattr(self, name)!r})")
-        if self.joint_weight < 0.0 or self.distance_weight < 0.0:
-            raise ValueError("joint_weight and distance_weight must not be negative")
-        if not 0.0 <= self.max_zoom < 1.0 or self.max_shift_px < 0.0:
-            raise ValueError("max_zoom must be in [0, 1) and max_shift_px not negative")
+        for name in ("joint_weight", "distance_weight", "max_shift_px"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must not be negative (got {getattr(self, name)!r})")
+        if not 0.0 <= self.max_zoom < 1.0:
+            raise ValueError(f"max_zoom must be in [0, 1) (got {self.max_zoom!r})")
         if self.config is not None and not isinstance(self.config, dict):
             raise ValueError(f"config must be a mapping of network settings (got {self.config!r})")
         for name, allowed in (("renderer", RENDERERS), ("precision", PRECISIONS), ("train_images", IMAGE_FORMATS)):
