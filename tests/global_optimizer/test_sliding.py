@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ego_global_optimizer.optimizer import OptimizerConfig, optimize_sequence
-from ego_global_optimizer.sliding import SlidingOptimizer, optimize_sliding
+from ego_global_optimizer.sliding import RollingHeatmaps, SlidingOptimizer, optimize_sliding
 from ego_msgs_py.crop import MO2CAP2_CROP
 from egomocap.eval.metrics import pose_metrics
 from egomocap.synth.dataset import egocentric_clip
@@ -93,3 +93,15 @@ def test_the_newest_pose_is_fused_with_the_low_passed_estimates(camera, priors, 
         pose = walk["cam_to_world"][t]
         world = measured @ pose[:3, :3].T + pose[:3, 3]
         np.testing.assert_allclose(fused.world[t], plain.world[t] + gain * (world - plain.world[t]), atol=1e-9)
+
+
+@pytest.mark.parametrize("held", [0, 1, 3])
+def test_the_rolling_heatmaps_are_the_window_stacked_afresh(held):
+    """Every window of a stream longer than the buffer: its newest real frames, the newest held
+    ``held`` times more, and a short stream's start padded with its first frame."""
+    length, frames = 10, np.arange(95, dtype=np.float32)[:, None, None, None] * np.ones((1, 2, 3, 3), np.float32)
+    rolling = RollingHeatmaps(length, held)
+    for t in range(len(frames)):
+        window = rolling.push(frames[t]).numpy()
+        newest = [max(0, t - k) for k in range(length - held - 1, -1, -1)] + [t] * held
+        np.testing.assert_array_equal(window, frames[newest])

@@ -448,9 +448,11 @@ def checked_frame(heatmaps, local_pose, cam_to_world, stamp):
     return _Frame(stamp, heatmaps, local_pose, pose)
 
 
-def segment_inputs(frames, poses, bone_lengths, config):
-    """SegmentInputs of frames (_Frame) with their filled metric camera poses (T, 4, 4)."""
-    heatmaps = torch.from_numpy(np.stack([f.heatmaps for f in frames]))
+def segment_inputs(frames, poses, bone_lengths, config, heatmaps=None):
+    """SegmentInputs of frames (_Frame) with their filled metric camera poses (T, 4, 4);
+    ``heatmaps``: the frames' heatmaps (T, 15, S, S) where the caller holds them stacked already."""
+    if heatmaps is None:
+        heatmaps = torch.from_numpy(np.stack([f.heatmaps for f in frames]))
     inputs = SegmentInputs(
         heatmaps=heatmaps, local_init=torch.from_numpy(np.stack([f.local for f in frames])).float(),
         cam_to_world=torch.from_numpy(np.nan_to_num(poses)).float(),

@@ -43,6 +43,35 @@ from .optimizer import (FrameResult, OptimizerConfig, SegmentOptimizer, SegmentT
                         metric_camera_poses, segment_inputs)
 
 
+class RollingHeatmaps:
+    """The sliding window's heatmaps (L, 15, S, S) as one contiguous view of a longer buffer, so
+    that a push writes its frame (and the copies held after it) once rather than re-stacking the
+    whole window: the window's last ``held`` frames repeat its newest real one, and a stream's
+    first windows are padded at their start with its first frame (:class:`SlidingOptimizer`).
+    Once every few windows the frames still needed move to the buffer's start."""
+
+    def __init__(self, length, held, windows=4):
+        self.real, self.held = length - held, held
+        self.capacity = windows * length
+        self._buffer = None
+        self._newest = None  # the buffer index of the newest real frame
+
+    def push(self, heatmaps):
+        """Add one frame's heatmaps (15, S, S) float32; returns the window as a tensor that shares
+        the buffer's memory, valid until the next push."""
+        if self._buffer is None:
+            self._buffer = np.empty((self.capacity, *heatmaps.shape), np.float32)
+            self._newest = self.real - 1
+            self._buffer[:self._newest + self.held + 1] = heatmaps
+        else:
+            self._newest += 1
+            if self._newest + self.held >= self.capacity:
+                self._buffer[:self.real - 1] = self._buffer[self._newest - self.real + 1:self._newest]
+                self._newest = self.real - 1
+            self._buffer[self._newest:self._newest + self.held + 1] = heatmaps
+        return torch.from_numpy(self._buffer[self._newest - self.real + 1:self._newest + self.held + 1])
+
+
 class SlidingOptimizer:
     """Frames in, each frame's result out on its push (module docstring)."""
 
@@ -58,6 +87,7 @@ class SlidingOptimizer:
 
     def _start_stream(self):
         self._window = deque(maxlen=self.config.segment_length)
+        self._heatmaps = RollingHeatmaps(self.config.segment_length, self.config.sliding_pad_frames)
         self._pushed = 0
         self._previous = None        # (local, world) (L, 15, 3) numpy of the last window
         self._bone_sum = np.zeros(NUM_JOINTS)
@@ -78,6 +108,7 @@ class SlidingOptimizer:
             if np.isfinite(leaving.cam_to_world).all():
                 self._last_pose = leaving.cam_to_world
         self._window.append(frame)
+        heatmaps = self._heatmaps.push(frame.heatmaps)
         self._pushed += 1
         self._bone_sum += np.linalg.norm(frame.local - frame.local[list(PARENTS)], axis=-1)
         if self.scale_estimator is not None:
@@ -86,21 +117,21 @@ class SlidingOptimizer:
                 estimate = self.scale_estimator.scale  # a solve over every pair so far: once
                 if estimate is not None:
                     self._scale = float(estimate)
-        return self._optimise_window()
+        return self._optimise_window(heatmaps)
 
     def flush(self):
         """End of stream: the next push starts a new one (bone lengths, scale, warm start afresh)."""
         self._start_stream()
         return []
 
-    def _optimise_window(self):
+    def _optimise_window(self, heatmaps):
         length, held = self.config.segment_length, self.config.sliding_pad_frames
         frames = list(self._window)[-(length - held):]
         frames = frames + [frames[-1]] * held
         frames = [frames[0]] * (length - len(frames)) + frames
         raw = np.stack([f.cam_to_world for f in frames])
         poses, source = metric_camera_poses(raw, self._last_pose, self._scale)
-        inputs = segment_inputs(frames, poses, self._bone_sum / self._pushed, self.config)
+        inputs = segment_inputs(frames, poses, self._bone_sum / self._pushed, self.config, heatmaps)
         has_pose = source != "none"
         inputs.warm_start = True
         if self._previous is not None:
