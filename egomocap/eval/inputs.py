@@ -145,7 +145,7 @@ def prepare_clip(path, calibration, split="all", estimator="oracle", seed=0, sla
             visible, in_circle = sequence_visibility(FisheyeRenderer(camera), local,
                                                      HeadCamera().camera_from_head(), cam_to_world, clip.name, seed)
         else:
-            visible, in_circle = mesh_visibility(camera, clip, seed)
+            visible, in_circle = mesh_visibility(camera, clip)
         estimate = oracle_estimates(local, visible, in_circle, camera, seed=seed, name=clip.name)
         estimator_ms = 1000.0 * (time.perf_counter() - start) / len(local)
     else:
@@ -223,14 +223,20 @@ def _mesh_frames(camera, crop, clip, seed, batch, size=None):
                       in enumerate(zip(posed.vertices, posed.joints, posed.world_from_camera))]
 
 
-def mesh_visibility(camera, clip, seed=0):
-    """(visible, in_circle) (T, 15) bools of a mesh clip: its renders' z-buffer labels."""
-    from ego_msgs_py.crop import MO2CAP2_CROP
+def mesh_visibility(camera, clip):
+    """(visible, in_circle) (T, 15) bools of a mesh clip: the labels its renders carry, read from
+    the z-buffer without drawing the images (:meth:`MeshRenderer.visibility`)."""
+    # numba, of the render extra: loaded only when meshes are drawn
+    from egomocap.render.mesh_renderer import MeshRenderer
 
+    renderer, mesh = MeshRenderer(camera), clip.mesh
     visible, in_circle = [], []
-    for _, frames in _mesh_frames(camera, MO2CAP2_CROP, clip, seed, POSE_CHUNK):
-        visible += [frame.visible for frame in frames]
-        in_circle += [camera.inside_circle(frame.joints_2d) for frame in frames]
+    for start in range(0, len(clip.local), POSE_CHUNK):
+        posed = mesh.posed(start, start + POSE_CHUNK)
+        for vertices, joints, world_from_camera in zip(posed.vertices, posed.joints, posed.world_from_camera):
+            joints_2d, shows, _ = renderer.visibility(mesh.body, vertices, joints, world_from_camera, mesh.look)
+            visible.append(shows)
+            in_circle.append(camera.inside_circle(joints_2d))
     return np.array(visible, bool), np.array(in_circle, bool)
 
 

@@ -108,12 +108,7 @@ class MeshRenderer:
         buffers = self._background(size, rotation, origin, look)
 
         mesh_vertices, faces, face_part, albedo = look.mesh(body, vertices, joints)
-        local = mesh_vertices @ camera_from_world[:3, :3].T + camera_from_world[:3, 3]
-        xy, drawable = self._project(local, size)
-        corners = local[faces]
-        facing = np.einsum("fi,fi->f", np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]),
-                           corners[:, 0]) < 0.0
-        face_ok = facing & drawable[faces].all(axis=1)
+        local, xy, face_ok = self._in_view(mesh_vertices, faces, camera_from_world, size)
 
         normals = vertex_normals(local.astype(np.float64), faces)
         if look.environment is not None:
@@ -130,13 +125,41 @@ class MeshRenderer:
 
         image = develop(buffers.radiance, grid.inside, grid.radius_fraction, look.effects, rng, grid.pixel_scale)
         joints_local = joints @ camera_from_world[:3, :3].T + camera_from_world[:3, 3]
-        joints_2d, visible, in_circle = self._joint_labels(joints_local, buffers, size)
+        joints_2d, in_circle, (x, y) = self._joint_pixels(joints_local, size)
+        visible = self._visible(joints_local, in_circle, buffers.depth[y, x], buffers.part[y, x])
         heatmaps = self.crop.gaussian_heatmaps(joints_2d, self.heatmap_sigma_cells, valid=in_circle)
         part = buffers.part.copy()
         part[~grid.inside] = 0
         return RenderedFrame(image, part, buffers.depth, joints_2d, visible, heatmaps,
                              np.linalg.norm(joints_local, axis=1), "full" if size == "full" else int(size),
                              local_joints=joints_local)
+
+    def visibility(self, body, vertices, joints, world_from_camera, look, size=256):
+        """(joints_2d, visible, in_circle) of the frame :meth:`render` would draw, as it labels it,
+        from the z-buffer alone: the surroundings ray-cast at the joints' pixels only, the body
+        rasterised unshaded, and no image developed."""
+        camera_from_world = invert_transform(world_from_camera)
+        joints_local = joints @ camera_from_world[:3, :3].T + camera_from_world[:3, 3]
+        joints_2d, in_circle, (x, y) = self._joint_pixels(joints_local, size)
+        height, width = self.pixel_grid(size).shape
+        depth, part = np.full((height, width), np.inf, np.float32), np.zeros((height, width), np.uint8)
+        depth[y, x], part[y, x] = self._surroundings_at(x, y, size, world_from_camera, look)
+
+        mesh_vertices, faces, face_part, _ = look.mesh(body, vertices, joints)
+        local, xy, face_ok = self._in_view(mesh_vertices, faces, camera_from_world, size)
+        rasterise(xy, np.linalg.norm(local, axis=1), faces, face_ok, np.zeros((len(local), 0), np.float32),
+                  face_part, depth, np.zeros((height, width, 0), np.float32), part)
+        return joints_2d, self._visible(joints_local, in_circle, depth[y, x], part[y, x]), in_circle
+
+    def _in_view(self, mesh_vertices, faces, camera_from_world, size):
+        """The mesh in the camera frame (V, 3), its image pixels (V, 2) and which faces to draw:
+        facing the camera, every corner in the lens's field."""
+        local = mesh_vertices @ camera_from_world[:3, :3].T + camera_from_world[:3, 3]
+        xy, drawable = self._project(local, size)
+        corners = local[faces]
+        facing = np.einsum("fi,fi->f", np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]),
+                           corners[:, 0]) < 0.0
+        return local, xy, facing & drawable[faces].all(axis=1)
 
     def _project(self, local, size):
         """Image pixels (V, 2) float64 of camera-frame points and whether each is drawable."""
@@ -148,16 +171,8 @@ class MeshRenderer:
         """Ray-cast the room and furniture for the pixels inside the circle, on a grid
         ``BACKGROUND_SCALE`` times coarser than the output for crops (then upsampled: the room
         is the textured, out-of-focus part of the picture, and its texturing the costliest step)."""
-        grid = coarse = self.pixel_grid(size)
-        if size != "full" and size % BACKGROUND_SCALE == 0 and self.crop.crop_size % (size // BACKGROUND_SCALE) == 0:
-            coarse = self.pixel_grid(size // BACKGROUND_SCALE)
-        world_rays = coarse.rays @ rotation.T
-        if look.environment is not None:
-            distance, lit, on_floor = look.environment.background(origin, world_rays)
-            part = np.where(on_floor, PART_FLOOR, PART_BACKGROUND).astype(np.uint8)
-            unlit = lit * np.float32(1.0 - look.environment.shadow[1])
-        else:
-            distance, lit, unlit, part = self._room(origin, world_rays, coarse.spread, look)
+        grid, (coarse, _) = self.pixel_grid(size), self._background_grid(size)
+        distance, lit, unlit, part = self._surroundings(origin, coarse.rays @ rotation.T, coarse.spread, look)
         height, width = coarse.shape
         buffers = ShadingBuffers(np.full((height, width), np.inf, np.float32), np.zeros((height, width, 3), np.float32),
                                  np.zeros((height, width, 3), np.float32), np.zeros((height, width), np.uint8))
@@ -175,6 +190,37 @@ class MeshRenderer:
         outside = ~grid.inside
         fine.depth[outside], fine.radiance[outside], fine.shadowed[outside], fine.part[outside] = np.inf, 0.0, 0.0, 0
         return fine
+
+    def _background_grid(self, size):
+        """The grid the surroundings are ray-cast on for output ``size``, and how many output
+        pixels its pixel spans (cv2's nearest-neighbour upsampling: output x reads x // factor)."""
+        if size != "full" and size % BACKGROUND_SCALE == 0 and self.crop.crop_size % (size // BACKGROUND_SCALE) == 0:
+            return self.pixel_grid(size // BACKGROUND_SCALE), BACKGROUND_SCALE
+        return self.pixel_grid(size), 1
+
+    def _surroundings_at(self, x, y, size, world_from_camera, look):
+        """(depth float32, part uint8) of the surroundings at output pixels (x, y), as
+        :meth:`_background` leaves them there."""
+        grid, (coarse, factor) = self.pixel_grid(size), self._background_grid(size)
+        ray = np.cumsum(coarse.inside.ravel()).reshape(coarse.shape) - 1  # each inside pixel's row in .rays
+        cx, cy = x // factor, y // factor
+        hit = grid.inside[y, x] & coarse.inside[cy, cx]
+        depth, part = np.full(len(x), np.inf, np.float32), np.zeros(len(x), np.uint8)
+        if hit.any():
+            rows = ray[cy[hit], cx[hit]]
+            world_rays = coarse.rays[rows] @ world_from_camera[:3, :3].T
+            distance, _, _, parts = self._surroundings(world_from_camera[:3, 3], world_rays, coarse.spread[rows], look)
+            depth[hit], part[hit] = distance, parts
+        return depth, part
+
+    def _surroundings(self, origin, world_rays, spread, look):
+        """(distance, lit radiance, radiance without the directional light, part) along world rays:
+        the panorama's ground and sky, or the procedural room and its furniture."""
+        if look.environment is None:
+            return self._room(origin, world_rays, spread, look)
+        distance, lit, on_floor = look.environment.background(origin, world_rays)
+        unlit = lit * np.float32(1.0 - look.environment.shadow[1])
+        return distance, lit, unlit, np.where(on_floor, PART_FLOOR, PART_BACKGROUND).astype(np.uint8)
 
     @staticmethod
     def _room(origin, world_rays, spread, look):
@@ -209,18 +255,22 @@ class MeshRenderer:
         shade = mask & (buffers.part == PART_FLOOR)
         buffers.radiance[shade] = buffers.shadowed[shade]
 
-    def _joint_labels(self, joints_local, buffers, size):
+    def _joint_pixels(self, joints_local, size):
+        """The joints' fisheye pixels (15, 2), whether each is inside the image circle, and the
+        output pixel (x, y) each label reads the z-buffer at."""
         joints_2d, projects = self.camera.project(joints_local, return_mask=True)
         in_circle = projects & self.camera.inside_circle(joints_2d)
-        height, width = buffers.depth.shape
+        height, width = self.pixel_grid(size).shape
         xy = np.rint(self._to_image(joints_2d, size)).astype(np.int64)
-        x, y = np.clip(xy[:, 0], 0, width - 1), np.clip(xy[:, 1], 0, height - 1)
-        surface, part = buffers.depth[y, x], buffers.part[y, x]
+        return joints_2d, in_circle, (np.clip(xy[:, 0], 0, width - 1), np.clip(xy[:, 1], 0, height - 1))
+
+    @staticmethod
+    def _visible(joints_local, in_circle, surface, part):
+        """Which joints show, from the z-buffer's depth and part at their pixels (module docstring)."""
         distance = np.linalg.norm(joints_local, axis=1)
         own = np.array([part[j] in OWN_PART_IDS[j] for j in range(NUM_JOINTS)])
-        visible = in_circle & ((surface >= distance - FLESH - VISIBILITY_TOLERANCE)
-                               | (own & (surface >= distance - OWN_PART_MARGIN)))
-        return joints_2d, visible, in_circle
+        return in_circle & ((surface >= distance - FLESH - VISIBILITY_TOLERANCE)
+                            | (own & (surface >= distance - OWN_PART_MARGIN)))
 
 
 def benchmark_mesh_renderer(camera, dataset_clip, frames=25, size=256, seed=0, repeats=3):

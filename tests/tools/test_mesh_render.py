@@ -11,12 +11,14 @@ from ego_msgs_py.skeleton import JOINT_INDEX, NUM_JOINTS
 from ego_msgs_py.transforms import invert_transform
 from egomocap.render.anny_body import HEIGHT_RANGE_M, AnnyBody, BodyShape
 from egomocap.render.body import FIRST_BODY_PART, PART_FLOOR, PART_ID
+from egomocap.render.environment import EnvironmentSet
 from egomocap.render.looks import MeshLook, outfit_albedo
 from egomocap.render.mesh_renderer import MeshRenderer, benchmark_mesh_renderer
 from egomocap.render.raster import cover, rasterise, ray_boxes
 from egomocap.synth.dataset import build_dataset
 
 from data_files import CALIBRATIONS, REPO_MOCAP
+from panoramas import synthetic_environments
 
 WALKS = [REPO_MOCAP / "cmu_bvh_iclone" / "subjects" / "007" / "007_01.bvh",
          REPO_MOCAP / "cmu_amp_npy" / "amp_humanoid_walk.npy"]
@@ -166,6 +168,26 @@ def test_frames_show_the_body_with_labels_from_the_mesh(walks, renderer):
     # A head-mounted camera sees the arms and feet; the chin, the belly and the thighs seen
     # lengthwise hide the neck, hips and knees.
     assert max(visible_counts) < NUM_JOINTS
+
+
+def test_visibility_alone_gives_the_labels_a_render_gives(walks, renderer, tmp_path):
+    """The z-buffer without the image, in rooms with furniture and in panoramas: the same labels."""
+    joints, world_from_head, cam_to_world = walks[1]
+    body = AnnyBody(BodyShape.of_height(1.8, AVERAGE))
+    posed = body.pose(joints, world_from_head)
+    environments = EnvironmentSet(synthetic_environments(tmp_path / "panoramas"))
+    hidden = 0
+    for seed in range(6):
+        look = MeshLook.sample(np.random.default_rng(seed), body, cam_to_world[:, :3, 3],
+                               environments if seed % 2 else None)
+        for t in range(seed, len(joints), 23):
+            frame = renderer.render(body, posed.vertices[t], posed.joints[t], posed.world_from_camera[t], look, 0, 256)
+            joints_2d, visible, in_circle = renderer.visibility(body, posed.vertices[t], posed.joints[t],
+                                                                posed.world_from_camera[t], look)
+            np.testing.assert_array_equal(joints_2d, frame.joints_2d)
+            np.testing.assert_array_equal(visible, frame.visible)
+            hidden += int((in_circle & ~visible).sum())
+    assert hidden > 10
 
 
 def test_the_body_casts_its_shadow_on_the_floor(walks, renderer):
