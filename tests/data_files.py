@@ -33,7 +33,7 @@ needs_full_data = pytest.mark.full_data
 # An estimator that never skips a frame: for tests of what the graph computes, which must not
 # depend on whether a busy machine keeps up at 25 fps (`egomocap bench` measures that). Its
 # reader history is longer than the default second too, for a machine slower still.
-LOSSLESS_ESTIMATOR = {"backlog_frames": 100_000, "qos_depth": 250}
+LOSSLESS_ESTIMATOR = {"backlog_frames": 100_000, "qos_depth": 250, "max_frame_age_ms": 0.0}
 
 
 def full_data_files(files):

@@ -17,10 +17,10 @@ import sys
 import time
 from pathlib import Path
 
-from ego_msgs_py.lifetime import PARENT_PID_VARIABLE, child_environment
+from ego_msgs_py.lifetime import PARENT_PID_VARIABLE
+from egomocap.runs.load import BusyLoops
 
 REPO = Path(__file__).resolve().parent.parent
-BUSY_LOOP = "from ego_msgs_py.lifetime import die_with_parent\ndie_with_parent()\nwhile True:\n    pass\n"
 SUMMARY = re.compile(r"^=*\s*(.*\b(?:passed|failed|error)\b.* in [\d.]+s.*?)\s*=*$", re.MULTILINE)
 
 
@@ -33,9 +33,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     logs = Path(args.log_dir)
     logs.mkdir(parents=True, exist_ok=True)
-    hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP], env=child_environment()) for _ in range(args.hogs)]
     results = []
-    try:
+    with BusyLoops(args.hogs):
         for run in range(1, args.runs + 1):
             log = logs / f"run{run}.log"
             began = time.monotonic()
@@ -56,10 +55,6 @@ def main(argv=None):
             results.append((run, status, seconds, found[-1] if found else "no pytest summary"))
             print(f"under load ({args.hogs} busy loops): run {run}: exit {status}, {seconds:.0f} s: "
                   f"{results[-1][3]} (log {log})", flush=True)
-    finally:
-        for hog in hogs:
-            hog.kill()
-            hog.wait()
     return 0 if all(status == 0 for _, status, _, _ in results) else 1
 
 

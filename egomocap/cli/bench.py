@@ -14,6 +14,9 @@ def add_bench_command(commands):
     add_calibration_option(parser)
     parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--latency-runs", type=int, default=3, help="live runs of the node graph for the latency")
+    parser.add_argument("--load", type=int, default=0, metavar="N",
+                        help="also measure the latency beside N busy loops that the bench starts and ends "
+                             "(latency_under_load; default 0: idle only)")
     parser.add_argument("--compare-model", metavar="PT", help="another network of train-estimator (e.g. the one the "
                         "shipped network replaced) timed in the same runs, torch and ONNX Runtime")
     parser.set_defaults(run=_run_bench)
@@ -22,10 +25,13 @@ def add_bench_command(commands):
 def _run_bench(args):
     if args.latency_runs < 1:
         raise ValueError(f"--latency-runs must be at least 1 (got {args.latency_runs})")
+    if args.load < 0:
+        raise ValueError(f"--load must not be negative (got {args.load})")
     if args.compare_model:
         from ego_pose_estimator.network import load_model
 
         load_model(args.compare_model)  # a bad file stops here, before minutes of benchmarks
-    figures = run_bench(args.calibration or default_calibration(), args.repeats, args.latency_runs, args.compare_model)
+    figures = run_bench(args.calibration or default_calibration(), args.repeats, args.latency_runs, args.compare_model,
+                        args.load)
     Path(args.out).write_text(json.dumps(figures, indent=2))
     print(json.dumps(figures, indent=2))

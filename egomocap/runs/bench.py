@@ -27,13 +27,16 @@ import torch
 
 import ego_global_optimizer
 from ego_global_optimizer.priors import load_prior
+from ego_msgs_py import topics
 from egomocap.bags.making import make_bag
+from egomocap.bags.reading import read_messages
 from egomocap.data.paths import EGOWHOLEMOCAP_CALIBRATION, REPOSITORY_DATA
 from egomocap.eval.inputs import prepare_clip
 from egomocap.eval.methods import Priors
 from egomocap.render import benchmark_renderer
 from egomocap.runs.demo import DEMO_CLIP
-from egomocap.runs.live import latency_figures, live_results, live_run
+from egomocap.runs.live import latency_figures, live_results, live_run, topic_latency_ms
+from egomocap.runs.load import BusyLoops
 from egomocap.runs.ros_env import claim_domain_id, localhost_environment
 from egomocap.synth.dataset import build_dataset
 
@@ -214,18 +217,14 @@ LATENCY_FRAMES = 202
 LATENCY_MODES = {"sliding": {"latency_mode": "sliding"}, "segment": {"latency_mode": "segment"}}
 
 
-def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
-    """Latency of the node graph: a bag of the demo clip played at its recorded 25 fps into both
-    nodes (separate processes, DDS on loopback, a domain of this run's own); per frame, the
-    recorder's receive time of its /ego/global_pose minus that of its image. For each of the
-    optimiser's LATENCY_MODES, run by run in turn (a busy machine slows both alike): medians over
-    ``runs`` runs of each run's p50 and p95, the frames that got no output in any run, and each
-    node's CPU time per frame played (user + system, median over the runs)."""
+def _latency_runs(calibration, runs, frames, progress):
+    """Per mode of LATENCY_MODES, per run: the graph on a bag of the demo clip (see
+    :func:`live_latency`). Each run: latency figures of /ego/global_pose (and of /refined in the
+    sliding mode), the frames played, published and counted by the nodes as not published, and
+    each node's CPU ms per frame."""
     import tempfile
 
-    from ego_global_optimizer.node import DEFAULT_PARAMETERS
-    per_run, dropped = {mode: [] for mode in LATENCY_MODES}, dict.fromkeys(LATENCY_MODES, 0)
-    cpu = {mode: [] for mode in LATENCY_MODES}
+    results = {mode: [] for mode in LATENCY_MODES}
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
         bag = folder / "bag"
@@ -240,26 +239,84 @@ def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
                     result = live_run(bag, out, calibration, env, optimizer_parameters=parameters,
                                       progress=lambda line: None)
                     live = live_results(bag, result.recording)
-                    per_run[mode].append(latency_figures(live.latency_ms))
-                    dropped[mode] += len(set(live.stamps_in.tolist()) - set(live.stamps_out))
-                    cpu[mode].append({package: 1000.0 * seconds / frames for package, seconds in result.cpu_s.items()})
-                    progress(f"bench: live run {run + 1}/{runs}, {mode} mode: {per_run[mode][-1]}")
+                    published = len(set(live.stamps_in.tolist()) & set(live.stamps_out))
+                    record = {**latency_figures(live.latency_ms), "frames_in": len(live.stamps_in),
+                              "frames_published": published, "frames_counted": counted_frames(result.recording),
+                              "cpu_ms_per_frame": {package: 1000.0 * seconds / frames
+                                                   for package, seconds in result.cpu_s.items()}}
+                    if mode == "sliding":
+                        refined = latency_figures(topic_latency_ms(result.recording, topics.GLOBAL_POSE_REFINED))
+                        record.update({f"refined_{key}": value for key, value in refined.items()})
+                    results[mode].append(record)
+                    progress(f"bench: live run {run + 1}/{runs}, {mode} mode: {latency_figures(live.latency_ms)}")
         finally:
             lease.release()
+    return results
+
+
+def counted_frames(recording):
+    """The frames the nodes counted as not published, from their last /diagnostics in ``recording``:
+    the estimator's skipped and unusable ones, the optimiser's unmatched, out-of-order and refused."""
+    from ego_msgs_py.convert import diagnostics_figures  # the ROS message types, as live.live_results loads them
+
+    last = {}
+    for _, msg in read_messages(recording, topics.DIAGNOSTICS):
+        last.update(diagnostics_figures(msg))
+    estimator, optimizer = last.get(topics.ESTIMATOR_STATUS, {}), last.get(topics.OPTIMIZER_STATUS, {})
+    return int(sum(float(estimator.get(key, 0)) for key in ("frames_skipped", "frames_unusable"))
+               + sum(float(optimizer.get(key, 0)) for key in ("unmatched_halves", "out_of_order_frames",
+                                                                "refused_inputs")))
+
+
+def _median_cpu(records):
+    return {package: round(float(np.median([r["cpu_ms_per_frame"][package] for r in records])), 1)
+            for package in records[0]["cpu_ms_per_frame"]}
+
+
+def live_latency(calibration, runs=3, frames=LATENCY_FRAMES, progress=print):
+    """Latency of the node graph: a bag of the demo clip played at its recorded 25 fps into both
+    nodes (separate processes, DDS on loopback, a domain of this run's own); per frame, the
+    recorder's receive time of its /ego/global_pose minus that of its image. For each of the
+    optimiser's LATENCY_MODES, run by run in turn (a busy machine slows both alike): medians over
+    ``runs`` runs of each run's p50 and p95, the frames that got no output in any run, and each
+    node's CPU time per frame played (user + system, median over the runs)."""
+    from ego_global_optimizer.node import DEFAULT_PARAMETERS
+
+    results = _latency_runs(calibration, runs, frames, progress)
     figures = {}
-    for mode in LATENCY_MODES:
+    for mode, records in results.items():
         for q in ("p50", "p95"):
-            figures[f"latency_{mode}_ms_{q}"] = round(float(np.median([r[f"latency_ms_{q}"] for r in per_run[mode]])), 1)
+            figures[f"latency_{mode}_ms_{q}"] = round(float(np.median([r[f"latency_ms_{q}"] for r in records])), 1)
         figures[f"latency_{mode}"] = {
-            "runs": runs, "frames_per_run": frames, "input_fps": 25.0, "frames_dropped": dropped[mode],
-            "cpu_ms_per_frame": {package: round(float(np.median([c[package] for c in cpu[mode]])), 1)
-                                 for package in cpu[mode][0]},
-            "per_run": per_run[mode]}
+            "runs": runs, "frames_per_run": frames, "input_fps": 25.0,
+            "frames_dropped": sum(r["frames_in"] - r["frames_published"] for r in records),
+            "cpu_ms_per_frame": _median_cpu(records),
+            "per_run": [{key: r[key] for key in ("latency_ms_p50", "latency_ms_p95", "latency_ms_max")}
+                        for r in records]}
     default = DEFAULT_PARAMETERS["latency_mode"]
     figures["latency_default_mode"] = default
     figures["latency_ms_p50"], figures["latency_ms_p95"] = (figures[f"latency_{default}_ms_p50"],
                                                             figures[f"latency_{default}_ms_p95"])
     return figures
+
+
+def latency_under_load(calibration, load, runs=3, frames=LATENCY_FRAMES, progress=print):
+    """``latency_under_load``: :func:`live_latency`'s runs beside ``load`` busy loops
+    (:class:`~egomocap.runs.load.BusyLoops`, started and ended here). Per mode, medians over the
+    runs of the latency p50, p95 and max (the sliding mode's /refined too) and of the CPU per
+    frame, and the sums over the runs of the frames played, published, counted by the nodes as
+    not published, and lost without being counted."""
+    with BusyLoops(load):
+        results = _latency_runs(calibration, runs, frames, progress)
+    block = {"busy_loops": load, "runs": runs, "frames_per_run": frames, "input_fps": 25.0}
+    for mode, records in results.items():
+        medians = {key: round(float(np.median([r[key] for r in records if r[key] is not None])), 1)
+                   for key in records[0] if key.startswith(("latency_ms", "refined_latency_ms"))
+                   and any(r[key] is not None for r in records)}
+        totals = {key: sum(r[key] for r in records) for key in ("frames_in", "frames_published", "frames_counted")}
+        totals["frames_lost_uncounted"] = totals["frames_in"] - totals["frames_published"] - totals["frames_counted"]
+        block[mode] = {**medians, **totals, "cpu_ms_per_frame": _median_cpu(records)}
+    return {"latency_under_load": block}
 
 
 def mesh_renderer_figures(calibration, repeats=3):
@@ -277,7 +334,8 @@ def mesh_renderer_figures(calibration, repeats=3):
     return {"renderer_fps": result["frames_per_second"], "renderer": {"mesh": "anny, 13,718 vertices", **result}}
 
 
-def run_bench(calibration, repeats=9, latency_runs=3, compare_model=None):
+def run_bench(calibration, repeats=9, latency_runs=3, compare_model=None, load=0):
+    """Every figure of the module docstring; with ``load`` busy loops also ``latency_under_load``."""
     capsules = benchmark_renderer(calibration, sizes=(256,), repeats=repeats)
     return {
         **estimator_figures(calibration, repeats, compare_model=compare_model),
@@ -287,5 +345,6 @@ def run_bench(calibration, repeats=9, latency_runs=3, compare_model=None):
         "prior_window_ms": round(prior_window_ms(), 3),
         **optimizer_segment_ms(calibration),
         **live_latency(calibration, latency_runs),
+        **(latency_under_load(calibration, load, latency_runs) if load else {}),
         "machine": machine(),
     }

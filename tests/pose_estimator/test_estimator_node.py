@@ -47,6 +47,22 @@ def test_mailbox_with_room_for_a_backlog_gives_the_newest_in_order():
         NewestQueue(0)
 
 
+def test_mailbox_with_an_age_bound_drops_what_waited_too_long_but_never_the_newest():
+    now = [0.0]
+    box = NewestQueue(capacity=8, max_age_s=0.1, clock=lambda: now[0])
+    for item in range(4):  # a frame every 40 ms while the taker is away
+        box.put(item)
+        now[0] += 0.04
+    # At 0.16 s frames 0 and 1 have waited 160 and 120 ms: stale; 2 (80 ms) is the oldest fresh one.
+    assert box.take(0.1) == 2 and (box.skipped, box.stale) == (2, 2)
+    assert box.take(0.1) == 3 and len(box) == 0
+    box.put("late")
+    now[0] += 5.0  # the taker away for seconds: the newest is given all the same
+    assert box.take(0.1) == "late" and box.stale == 2
+    with pytest.raises(ValueError, match="max_age_s must be positive"):
+        NewestQueue(max_age_s=0)
+
+
 @pytest.fixture(scope="module")
 def frame():
     from egomocap.render import FisheyeRenderer
@@ -192,6 +208,8 @@ def test_node_without_calibration_takes_the_camera_from_camera_info(processes, f
     (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "input_type:=h264"], "'input_type' must be raw or compressed"),
     (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "device:=cuda"], "'device' must be cpu"),
     (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "model:=/none.pt"], "/none.pt: no such model file"),
+    (["-p", f"calibration:={CALIBRATIONS['mo2cap2']}", "-p", "max_frame_age_ms:=-1.0"],
+     "'max_frame_age_ms' must be 0 (no bound) or positive"),
 ])
 def test_unusable_parameters_stop_the_node_with_one_line(args, problem):
     import subprocess

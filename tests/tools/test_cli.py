@@ -46,7 +46,7 @@ def test_missing_calibration_file():
 @pytest.mark.ros
 def test_bench_writes_its_figures(tmp_path):
     result = run("bench", "--out", tmp_path / "bench.json", "--calibration", CALIBRATIONS["mo2cap2"], "--repeats", 2,
-                 "--latency-runs", 1, timeout=900)  # a deadline for a busy machine, not a speed test
+                 "--latency-runs", 1, "--load", 1, timeout=1200)  # a deadline for a busy machine, not a speed test
     assert result.returncode == 0, result.stderr
     figures = json.loads((tmp_path / "bench.json").read_text())
     check_report_keys("BENCH.json", figures)
@@ -72,3 +72,13 @@ def test_bench_writes_its_figures(tmp_path):
         assert details["frames_per_run"] == 202 and 0 <= details["frames_dropped"] <= 202
         assert set(details["cpu_ms_per_frame"]) == {"ego_pose_estimator", "ego_global_optimizer"}
         assert all(value > 0 for value in details["cpu_ms_per_frame"].values())
+    # The same beside a busy loop: every frame played is published or counted by a node.
+    under_load = figures["latency_under_load"]
+    assert (under_load["busy_loops"], under_load["runs"], under_load["frames_per_run"]) == (1, 1, 202)
+    for mode in ("sliding", "segment"):
+        block = under_load[mode]
+        assert block["frames_in"] == 202 and block["frames_published"] > 0 and block["frames_lost_uncounted"] == 0
+        assert 0 < block["latency_ms_p50"] <= block["latency_ms_p95"] <= block["latency_ms_max"]
+        assert all(value > 0 for value in block["cpu_ms_per_frame"].values())
+    assert 0 < under_load["sliding"]["refined_latency_ms_p50"] <= under_load["sliding"]["refined_latency_ms_p95"]
+    assert "refined_latency_ms_p50" not in under_load["segment"]  # only the sliding mode has /refined

@@ -12,4 +12,5 @@ ego_pose_estimator:
     decoding: peak            # each joint's ray: its heatmap's peak, or "mean" (better per frame, no better for the optimiser)
     qos_depth: 25              # the input's reader history: a second at 25 fps, so that a stalled executor loses nothing uncounted
     backlog_frames: 8         # frames waiting for the estimator at most (0.32 s at 25 fps); beyond, the oldest are skipped
+    max_frame_age_ms: 80.0    # a frame that waited longer is skipped (counted stale) when a newer one waits: load is shed, not queued; 0: no bound
     diagnostics_period_s: 1.0 # /diagnostics: frames received, estimated, skipped, unusable and queued

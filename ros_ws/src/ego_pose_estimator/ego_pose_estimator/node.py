@@ -6,7 +6,8 @@ publishes ``/ego/heatmaps`` (15 stacked 32FC1 maps) and ``/ego/local_pose`` (Pos
 frame) with the source image's header. The callback only hands the message to a worker thread
 through a mailbox of ``backlog_frames``: a short stall of a busy machine is absorbed, and when
 frames keep coming faster than the estimator runs, the newest are kept and the skipped ones are
-counted and logged. A frame that cannot be used (unknown encoding,
+counted and logged. A frame that has waited over ``max_frame_age_ms`` (0: no bound) is skipped
+(counted as stale) when a newer one waits, so that the graph sheds load rather than queueing it. A frame that cannot be used (unknown encoding,
 wrong size for the calibration, undecodable data) is logged with the reason and the node goes on.
 
 The camera: ``calibration`` (a file of any form ``ego_msgs_py.fisheye.load_camera`` reads), or,
@@ -47,6 +48,7 @@ DEFAULT_PARAMETERS = {
     "decoding": "peak",  # estimator.DECODING
     "qos_depth": topics.IMAGE_INPUT_DEPTH,
     "backlog_frames": 8,
+    "max_frame_age_ms": 80.0,
     "diagnostics_period_s": 1.0,
 }
 SKIP_REPORT_S = 5.0
@@ -62,6 +64,9 @@ def check_parameters(values):
     for name in ("threads", "qos_depth", "backlog_frames"):
         if values[name] < 1:
             raise ParameterError(f"parameter '{name}' must be at least 1, got {values[name]}")
+    if not values["max_frame_age_ms"] >= 0:
+        raise ParameterError(f"parameter 'max_frame_age_ms' must be 0 (no bound) or positive, "
+                             f"got {values['max_frame_age_ms']}")
     if not values["diagnostics_period_s"] > 0:
         raise ParameterError(f"parameter 'diagnostics_period_s' must be positive, got {values['diagnostics_period_s']}")
     if values["calibration"] and not Path(values["calibration"]).is_file():
@@ -112,7 +117,7 @@ class PoseEstimatorNode(Node):
         self.pose_pub = self.create_publisher(PoseArray, topics.LOCAL_POSE, topics.qos(topics.POSE_DEPTH))
         kind = CompressedImage if p["input_type"] == "compressed" else Image
         self.topic = p["input_topic"]
-        self.mailbox = NewestQueue(p["backlog_frames"])
+        self.mailbox = NewestQueue(p["backlog_frames"], max_age_s=p["max_frame_age_ms"] / 1000.0 or None)
         self.create_subscription(kind, self.topic, self.mailbox.put, topics.qos(p["qos_depth"], p["reliable_input"]))
         self.processed, self.rejected, self._reported = 0, 0, (0, 0)
         self.wrong_size, self._sizes_logged = 0, set()
@@ -196,7 +201,8 @@ class PoseEstimatorNode(Node):
         skipped, rejected = self.mailbox.skipped, self.rejected
         queued = len(self.mailbox) + int(self.busy)
         figures = {"frames_received": self.mailbox.received, "frames_estimated": self.processed,
-                   "frames_skipped": skipped, "frames_unusable": rejected, "frames_queued": queued,
+                   "frames_skipped": skipped, "frames_stale": self.mailbox.stale, "frames_unusable": rejected,
+                   "frames_queued": queued,
                    "frames_wrong_size": self.wrong_size, "camera_known": int(self.camera_known.is_set()),
                    "camera_info_ignored": self.camera_info_ignored}
         lost = (skipped, rejected) != self._diagnosed
