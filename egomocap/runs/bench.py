@@ -13,8 +13,10 @@ walk's optimised poses, :func:`rigid_output_ms_per_frame`), the live
 latency (:func:`live_latency`: image -> its /ego/global_pose through the node graph over real DDS,
 at 25 fps) of each of the optimiser's modes, ``latency_sliding_ms_p50`` / ``_p95`` and
 ``latency_segment_ms_p50`` / ``_p95``, with the default mode's as ``latency_ms_p50`` /
-``latency_ms_p95``, ``input_remap_ms`` (:func:`input_remap_figures`: a frame of another camera
-mapped into the model's, the step that replaces the crop and resize), and ``machine``.
+``latency_ms_p95``, with ``--load N`` the same live runs beside N busy loops
+(``latency_under_load``, :func:`latency_under_load`), ``input_remap_ms``
+(:func:`input_remap_figures`: a frame of another camera mapped into the model's, the step that
+replaces the crop and resize), and ``machine``.
 """
 
 import os
