@@ -77,7 +77,6 @@ class Bag:
             raise ValueError(f"bag {self.path}: no such file or directory")
         self.made_by, self.damage, self._reader, self._scans, self._ros1 = None, None, None, [], None
         if self.path.is_file() and self.path.suffix.lower() == ".bag":
-
             self._ros1, self.storage = Ros1Bag(self.path), "ros1"
             self.topics = {name: BagTopic(name, msgtype, self._ros1.counts[name], "")
                            for name, msgtype in self._ros1.msgtypes.items()}

@@ -80,7 +80,6 @@ def _common(args):
         raise ValueError("--environments are drawn by the mesh renderer; pass --environments none with "
                          "--renderer capsules")
     if args.environments:
-
         environment_set(str(args.environments))  # a bad folder stops here, before any worker starts
     return calibration, select_clips(args.mocap, args.split), args.split
 

@@ -202,12 +202,11 @@ class MeshRenderer:
         """(depth float32, part uint8) of the surroundings at output pixels (x, y), as
         :meth:`_background` leaves them there."""
         grid, (coarse, factor) = self.pixel_grid(size), self._background_grid(size)
-        ray = np.cumsum(coarse.inside.ravel()).reshape(coarse.shape) - 1  # each inside pixel's row in .rays
         cx, cy = x // factor, y // factor
         hit = grid.inside[y, x] & coarse.inside[cy, cx]
         depth, part = np.full(len(x), np.inf, np.float32), np.zeros(len(x), np.uint8)
         if hit.any():
-            rows = ray[cy[hit], cx[hit]]
+            rows = coarse.ray_row[cy[hit], cx[hit]]
             world_rays = coarse.rays[rows] @ world_from_camera[:3, :3].T
             distance, _, _, parts = self._surroundings(world_from_camera[:3, 3], world_rays, coarse.spread[rows], look)
             depth[hit], part[hit] = distance, parts

@@ -88,6 +88,7 @@ class _PixelGrid:
     spread: np.ndarray          # (M,) radians between a pixel's ray and its neighbour's
     radius_fraction: np.ndarray  # (H, W) radius from the circle's centre / circle radius
     pixel_scale: float          # fisheye pixels per output pixel
+    ray_row: np.ndarray         # (H, W) each inside pixel's row in ``rays``, -1 outside
 
 
 @dataclass
@@ -112,7 +113,8 @@ def pixel_grid_of(camera, crop, size):
     # tangentially the fisheye differs by < 15 %; the mean is close enough for texture filtering).
     steps = [camera.rays(uv[inside] + offset) for offset in ((scale, 0.0), (0.0, scale))]
     spread = np.mean([np.arccos(np.clip(np.sum(rays * s, axis=1), -1.0, 1.0)) for s in steps], axis=0)
-    return _PixelGrid(inside.shape, inside, rays, spread, radius / camera.image_circle_radius, scale)
+    ray_row = np.where(inside, np.cumsum(inside.ravel()).reshape(inside.shape) - 1, -1)
+    return _PixelGrid(inside.shape, inside, rays, spread, radius / camera.image_circle_radius, scale, ray_row)
 
 
 def _check_joints(local_joints):

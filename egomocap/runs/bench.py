@@ -250,7 +250,8 @@ def _latency_runs(calibration, runs, frames, progress):
                         refined = latency_figures(topic_latency_ms(result.recording, topics.GLOBAL_POSE_REFINED))
                         record.update({f"refined_{key}": value for key, value in refined.items()})
                     results[mode].append(record)
-                    progress(f"bench: live run {run + 1}/{runs}, {mode} mode: {latency_figures(live.latency_ms)}")
+                    progress(f"bench: live run {run + 1}/{runs}, {mode} mode: p50 {record['latency_ms_p50']} / "
+                             f"p95 {record['latency_ms_p95']} / max {record['latency_ms_max']} ms")
         finally:
             lease.release()
     return results
